@@ -86,6 +86,21 @@ def cgal_fandisk(cache: Path) -> Path:
 
 
 def load_mesh(name: str, cache: Path):
+    """Normalised (vertices, faces); cached as .npz so that workers do not pay (or count
+    the memory of) mesh generation."""
+    import numpy as np
+
+    npz = cache / f"{name}-normalised.npz"
+    if npz.exists():
+        d = np.load(npz)
+        return d["v"], d["f"]
+    v, f = _make_mesh(name, cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    np.savez(npz, v=v, f=f)
+    return v, f
+
+
+def _make_mesh(name: str, cache: Path):
     import numpy as np
     import trimesh
 
@@ -224,6 +239,8 @@ def accuracy(fast_path: Path, exact_path: Path, mesh: str, R: int, cache: Path) 
     # bound) or the two disagree in the band
     odd = np.flatnonzero((fa < ref - 1e-7) | ((ref <= 2.5 * h) & (np.abs(fa - ref) > 1e-7)))
     n_fixed = 0
+    if len(odd) > 20000:  # keep the brute force bounded: the largest discrepancies first
+        odd = odd[np.argsort(-np.abs(fa[odd] - ref[odd]))[:20000]]
     if len(odd):
         v, f = load_mesh(mesh, cache)
         fr = S._Frames(v, f)

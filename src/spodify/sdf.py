@@ -9,7 +9,8 @@ Two methods compute the same field (`sdf_grid(..., method=...)`):
 barycentric point of every grid point and we take |p − closest point| (its own
 distance output is 0.07 % short, systematically); the sign is pcu's fast
 generalised winding number thresholded at ½. Simple and slow: ~56 s and 5 GB at
-256³ for a 31.7k-face mesh.
+256³ for a 31.7k-face mesh. (Where pcu's closest triangle is degenerate its
+barycentrics are NaN; that triangle's distance is then measured here, as a segment.)
 
 ``"fast"`` (the default), in three parts:
 
@@ -23,13 +24,20 @@ generalised winding number thresholded at ½. Simple and slow: ~56 s and 5 GB at
    closest points of the band voxels are recomputed in float64.
 2. *Far field, closest-point propagation.* Off the band each voxel takes the
    nearest of a set of candidate closest points (surface points, so every
-   candidate distance is an upper bound): on a pyramid of grids R, R/2, R/4, …
-   down to ≤ 16, the coarsest grid gets exact closest points (pcu), each finer grid
-   starts from the 8 surrounding coarser points' closest points (and from the band's
-   own closest points where a coarse cell contains band voxels), then one
-   forward+backward sweep along each axis lets every voxel try its neighbours'
-   closest points (Danielsson-style vector propagation). Measured error off the
-   band is below 1/(4R) (see tests/test_sdf.py and benchmarks/encode.py).
+   candidate distance is an upper bound of the true one). On a pyramid of grids
+   R, R/2, R/4, … down to R/4 (at most 32³), the coarsest grid gets exact closest
+   points (pcu's AABB query); each finer grid starts from the nearest of the 8
+   surrounding coarser points' closest points (and from the band's own closest
+   points where a coarse cell holds band voxels), then forward+backward sweeps
+   along x, y and z let every voxel try its neighbour's closest point
+   (Danielsson-style vector propagation, on offsets c − x so a candidate costs three
+   operations), and on coarse grids every closest point is re-projected exactly onto
+   its propagated triangle. On the finest grid the two voxel layers around the band
+   first try all 26 neighbours, then 8 axis sweeps run (x, y, z, x, y, z, x, y).
+   Measured error off the band: < 0.22/R on the sphere, box, plate, L-shape, chair
+   and CGAL's fandisk at R = 16…256 (tests/test_sdf.py, benchmarks/encode.py); the
+   spec is 1/(4R). This is an empirical bound, not a proof: propagation can in
+   principle miss the closest point behind a concave focus.
 3. *Sign, exact generalised winding number without evaluating it on the grid.*
    The mesh is closed algebraically: its boundary edges (edges whose directed uses
    do not cancel, after merging duplicate vertices) are chained into loops and each
@@ -161,8 +169,12 @@ def unsigned_distance(vertices: np.ndarray, faces: np.ndarray, points: np.ndarra
         sd, fid, bary = pcu.signed_distance_to_mesh(p, v, f)
         closest = np.einsum("pk,pkj->pj", bary, v[f[fid]])
         dist = np.linalg.norm(p - closest, axis=1)
-        bad = ~np.isfinite(dist)  # nearly flat triangles give NaN barycentrics; its distance is finite
-        dist[bad] = np.abs(sd[bad])
+        bad = np.flatnonzero(~np.isfinite(dist))
+        if len(bad):  # nearly flat triangles give NaN barycentrics: measure that triangle exactly
+            tri = np.asarray(fid, dtype=np.int64)[bad]
+            fr = _Frames(v, f[tri])
+            cp = fr.closest_points(p[bad], np.arange(len(bad)))
+            dist[bad] = np.linalg.norm(p[bad] - cp, axis=1)
         out[a : a + chunk] = dist
     return out
 
