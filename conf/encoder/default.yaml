@@ -7,6 +7,7 @@ clip_value: 0.1      # NWD's truncation for limiter=clip
 wavelet: coif1
 wavelet_mode: symmetric
 max_rank: 1000
-workers: 2
-backend: local
+workers: 2           # local processes; backend=dask without a scheduler: LocalCluster workers
+backend: local       # local | dask (encoding and SVD as tasks on a dask.distributed cluster)
+scheduler: null      # backend=dask: tcp://host:8786 or a scheduler file (.json); null: a LocalCluster
 pictures: true       # basis.png, alpha_pca.png, alpha_tsne.png with every artifact

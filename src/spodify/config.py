@@ -51,7 +51,11 @@ class EncoderConfig:
     limiter: tanh | clip | none; tanh_scale is k in g(f) = ½ tanh(k f) − ½; clip_value for clip
     wavelet / wavelet_mode: PyWavelets name and boundary mode of the one-level DWT
     max_rank: cap on the number of singular vectors kept
-    workers: parallel encoding processes (0: in this process)
+    workers: parallel encoding processes (0: in this process); with backend=dask and no
+      scheduler, the number of LocalCluster worker processes
+    backend: local (processes on this machine) | dask (encoding and SVD as Dask tasks)
+    scheduler: backend=dask: a scheduler address (tcp://host:8786) or scheduler file (.json);
+      null starts a LocalCluster. The store (paths.cache_dir) must be shared with the workers.
     pictures: write basis / α-space PNGs with every artifact
     """
 
@@ -65,6 +69,7 @@ class EncoderConfig:
     max_rank: int = 1000
     workers: int = 2
     backend: str = "local"
+    scheduler: Optional[str] = None
     pictures: bool = True
 
 

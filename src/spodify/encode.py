@@ -5,7 +5,8 @@
 
 Entry points:
   encode_mesh(mesh, settings)                     one mesh → (m,) coefficients
-  encode_sources(sources, store, settings, ...)   many meshes → store rows (parallel, resumable)
+  encode_sources(sources, store, settings, ...)   many meshes → store rows (parallel, resumable;
+                                                  processes here or tasks on Dask, see spodify.distributed)
   prepare_artifact(data_cfg, encoder_cfg, cache)  the whole thing, cached by content
   project_meshes(meshes, artifact, d)             α of new meshes in an existing basis
 """
@@ -123,11 +124,16 @@ def encode_sources(
     workers: int = 2,
     progress: bool = True,
     retry_failures: bool = False,
+    client=None,
 ) -> EncodeReport:
     """Encode every source whose row is missing; report failures and go on.
 
     Resumable: rows already in the store (same settings, same content) are reused.
     Known failures are reported again without recomputation unless retry_failures.
+    With a `dask.distributed.Client` (or a `spodify.distributed.LazyClient`, started
+    only if some row is missing), each missing row is one task on its cluster (the
+    store must then be on a filesystem the workers share); otherwise `workers` local
+    processes (0: this process).
     """
     report = EncodeReport()
     todo: list[tuple[ShapeSource, str]] = []
@@ -153,7 +159,13 @@ def encode_sources(
             log.warning("skipped %s: %s", src.label, reason)
         bar.update(1)
 
-    if workers and workers > 0 and len(todo) > 1:
+    if client is not None and todo and hasattr(client, "get") and not hasattr(client, "submit"):
+        client = client.get()  # a LazyClient: start the cluster now that there is work
+    if client is not None and todo:
+        from spodify.distributed import encode_on_dask
+
+        encode_on_dask(client, todo, store, _encode_task, handle)
+    elif workers and workers > 0 and len(todo) > 1:
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("fork" if platform.system() == "Linux" else "spawn"), initializer=_init_worker) as pool:
             futures = {pool.submit(_encode_task, src, str(store.root), store.settings): src for src, _ in todo}
             for fut in as_completed(futures):
@@ -195,6 +207,44 @@ def select_fit_ids(candidates: list[str], data_cfg, store: CoefficientStore, key
     raise ValueError(f"unknown data.select {mode!r}; choose all, random or cluster")
 
 
+def fit_rank_bound(data_cfg, encoder_cfg) -> int:
+    """The largest basis rank a data + encoder config can give, known before anything is encoded.
+
+    rank ≤ min(shapes that fit the basis, encoder.max_rank), where the fit shapes are the
+    sources minus the held-out split (`split_ids`), or data.select_n of them. Meshes that
+    fail to encode (or duplicates) only lower it; `SpectralDataModule.setup` checks the real rank.
+    """
+    n = len(list_sources(data_cfg))
+    n_fit = n - int(round(data_cfg.heldout_fraction * n))
+    if data_cfg.select != "all" and data_cfg.select_n:
+        n_fit = min(n_fit, int(data_cfg.select_n))
+    return max(0, min(n_fit, int(encoder_cfg.max_rank)))
+
+
+def check_d_fits(d: int, data_cfg, encoder_cfg) -> None:
+    """Fail before encoding when d exceeds `fit_rank_bound`, saying which setting to change."""
+    bound = fit_rank_bound(data_cfg, encoder_cfg)
+    if int(d) <= bound:
+        return
+    n = len(list_sources(data_cfg))
+    why = f"data '{data_cfg.name}' has {n} shapes; data.heldout_fraction={data_cfg.heldout_fraction} holds out {int(round(data_cfg.heldout_fraction * n))}"
+    if int(d) > int(encoder_cfg.max_rank):
+        fix = f"raise encoder.max_rank to >= {d}"
+    elif data_cfg.select != "all" and data_cfg.select_n and int(data_cfg.select_n) < d:
+        fix = f"raise data.select_n to >= {d}"
+    elif data_cfg.source == "procedural":
+        need = int(d)
+        while need - int(round(data_cfg.heldout_fraction * need)) < int(d):
+            need += 1
+        fix = f"set data.num_shapes >= {need}"
+    else:
+        fix = "add meshes or lower data.heldout_fraction"
+    raise ValueError(
+        f"d={d} exceeds the largest possible basis rank {bound}: {why}, the basis is fitted on the rest "
+        f"(encoder.max_rank={encoder_cfg.max_rank}). Choose d <= {bound}, or {fix}."
+    )
+
+
 def _library_versions() -> dict:
     import point_cloud_utils
     import pywt
@@ -225,10 +275,16 @@ def prepare_artifact(data_cfg, encoder_cfg, cache_dir: str | Path, progress: boo
     rank min(n, max_rank) → project the rest → write artifact + diagnostics.
     The directory name hashes every input, so a changed setting never reuses it.
     """
-    cache_dir = Path(cache_dir).resolve()
+    from spodify.distributed import encoder_client
+
+    with encoder_client(encoder_cfg) as lazy:  # starts a Dask client only if there is work (backend=dask)
+        return _prepare_artifact(data_cfg, encoder_cfg, Path(cache_dir).resolve(), progress, lazy)
+
+
+def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, lazy) -> Path:
     sources = list_sources(data_cfg)
     store = store_for(encoder_cfg, cache_dir)
-    report = encode_sources(sources, store, workers=encoder_cfg.workers, progress=progress)
+    report = encode_sources(sources, store, workers=encoder_cfg.workers, progress=progress, client=lazy)
     ok = [s.id for s in sources if s.id in report.keys]
     if not ok:
         raise RuntimeError(f"no shape of data '{data_cfg.name}' could be encoded; first failures: {report.failures[:3]}")
@@ -252,9 +308,17 @@ def prepare_artifact(data_cfg, encoder_cfg, cache_dir: str | Path, progress: boo
     projected_ids = heldout + [c for c in candidates if c not in chosen]  # held out first, then unselected
     X = store.matrix([report.keys[i] for i in fit_ids])
     t0 = time.perf_counter()
-    basis = fit_spectral_basis(
-        X.columns, n=X.shape[0], m=X.shape[1], max_rank=encoder_cfg.max_rank, basis_out=art_dir / "basis.npy", progress=progress
-    )
+    client = lazy.get()
+    if client is not None:
+        from spodify.distributed import fit_spectral_basis_dask
+
+        basis = fit_spectral_basis_dask(
+            client, store, X.keys, max_rank=encoder_cfg.max_rank, basis_out=art_dir / "basis.npy", progress=progress
+        )
+    else:
+        basis = fit_spectral_basis(
+            X.columns, n=X.shape[0], m=X.shape[1], max_rank=encoder_cfg.max_rank, basis_out=art_dir / "basis.npy", progress=progress
+        )
     svd_seconds = time.perf_counter() - t0
     if projected_ids:
         H = store.matrix([report.keys[i] for i in projected_ids])

@@ -46,9 +46,63 @@ class SpectralBasis:
     basis: np.ndarray
 
 
-def _column_blocks(m: int, block: int) -> Iterable[tuple[int, int]]:
+def column_blocks(m: int, block: int) -> Iterable[tuple[int, int]]:
+    """[start, stop) ranges of width `block` covering 0..m."""
     for start in range(0, m, block):
         yield start, min(m, start + block)
+
+
+def gram_block(xb: np.ndarray) -> np.ndarray:
+    """One column block's share of the Gram matrix: X[:, a:b] X[:, a:b]ᵀ, float64 (n, n)."""
+    xb = np.asarray(xb, dtype=np.float64)
+    return xb @ xb.T
+
+
+def factor_gram(gram: np.ndarray, max_rank: int | None = None, rtol: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """G = X Xᵀ (n, n) → (σ (r,) descending, U (n, r)) with a deterministic sign per column.
+
+    Singular values below `rtol · σ_max` are dropped (the rank), at most `max_rank` kept;
+    the sign makes the largest-magnitude entry of each column of U positive.
+    """
+    if not np.all(np.isfinite(gram)):
+        bad = np.nonzero(~np.isfinite(np.diag(gram)))[0]
+        raise ValueError(f"rows {bad[:10].tolist()} of the coefficient matrix are not finite: re-encode those shapes")
+    eigvals, eigvecs = np.linalg.eigh(gram)
+    order = np.argsort(eigvals)[::-1]
+    eigvals, eigvecs = eigvals[order], eigvecs[:, order]
+    sigma = np.sqrt(np.clip(eigvals, 0.0, None))
+    if sigma[0] <= 0:
+        raise ValueError("the coefficient matrix is zero: every shape encoded to the same empty field")
+    rank = int(np.sum(sigma > rtol * sigma[0]))
+    if max_rank is not None:
+        rank = min(rank, int(max_rank))
+    sigma, U = sigma[:rank], eigvecs[:, :rank]
+    flip = np.sign(U[np.abs(U).argmax(axis=0), np.arange(rank)])
+    flip[flip == 0] = 1.0
+    return sigma, U * flip
+
+
+def basis_projector(sigma: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """U Σ⁻¹ as float32 (n, r): V = Xᵀ U Σ⁻¹ (V is stored in float32; σ came from float64)."""
+    return (U / sigma).astype(np.float32)
+
+
+def basis_block(xb: np.ndarray, proj: np.ndarray) -> np.ndarray:
+    """Rows a:b of V from the column block X[:, a:b] (n, b − a): float32 (b − a, r)."""
+    return np.asarray(xb, dtype=np.float32).T @ proj
+
+
+def open_basis_memmap(basis_out: str | Path, m: int, rank: int) -> np.memmap:
+    """A new float32 (m, r) .npy memory map at `<basis_out>.tmp` (renamed into place by `finish_basis`)."""
+    basis_out = Path(basis_out)
+    return np.lib.format.open_memmap(basis_out.with_name(basis_out.name + ".tmp"), mode="w+", dtype=np.float32, shape=(m, rank))
+
+
+def finish_basis(basis_out: str | Path) -> np.ndarray:
+    """Rename the completed `<basis_out>.tmp` into place; returns V as a read-only memory map."""
+    basis_out = Path(basis_out)
+    os.replace(basis_out.with_name(basis_out.name + ".tmp"), basis_out)
+    return np.load(basis_out, mmap_mode="r")
 
 
 def fit_spectral_basis(
@@ -70,6 +124,8 @@ def fit_spectral_basis(
     returned in memory. Returns α (n × r, float64), σ (r,), V (m × r, float32).
     The Gram route resolves singular values down to about 1e-8 · σ_max (the square
     root of float64's precision), hence the default `rtol`.
+    The block functions (`gram_block`, `factor_gram`, `basis_block`) are the ones the
+    Dask backend (`spodify.distributed.fit_spectral_basis_dask`) runs on its workers.
     """
     if isinstance(read_columns, np.ndarray):
         X = read_columns
@@ -80,47 +136,21 @@ def fit_spectral_basis(
     if n < 1:
         raise ValueError("cannot fit a spectral basis to zero shapes")
 
-    blocks = list(_column_blocks(m, block_columns))
+    blocks = list(column_blocks(m, block_columns))
     gram = np.zeros((n, n), dtype=np.float64)
     for a, b in tqdm(blocks, desc="SVD: Gram matrix", disable=not progress, unit="block"):
-        xb = np.asarray(read_columns(a, b), dtype=np.float64)
-        gram += xb @ xb.T
+        gram += gram_block(read_columns(a, b))
+    sigma, U = factor_gram(gram, max_rank, rtol)
+    rank = sigma.shape[0]
 
-    if not np.all(np.isfinite(gram)):
-        bad = np.nonzero(~np.isfinite(np.diag(gram)))[0]
-        raise ValueError(f"rows {bad[:10].tolist()} of the coefficient matrix are not finite: re-encode those shapes")
-    eigvals, eigvecs = np.linalg.eigh(gram)
-    order = np.argsort(eigvals)[::-1]
-    eigvals, eigvecs = eigvals[order], eigvecs[:, order]
-    sigma = np.sqrt(np.clip(eigvals, 0.0, None))
-    if sigma[0] <= 0:
-        raise ValueError("the coefficient matrix is zero: every shape encoded to the same empty field")
-    rank = int(np.sum(sigma > rtol * sigma[0]))
-    if max_rank is not None:
-        rank = min(rank, int(max_rank))
-    sigma, U = sigma[:rank], eigvecs[:, :rank]
-    # Deterministic sign: make the largest-magnitude entry of each column of U positive.
-    flip = np.sign(U[np.abs(U).argmax(axis=0), np.arange(rank)])
-    flip[flip == 0] = 1.0
-    U = U * flip
-
-    if basis_out is not None:
-        basis_out = Path(basis_out)
-        tmp = basis_out.with_name(basis_out.name + ".tmp")
-        V = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(m, rank))
-    else:
-        V = np.empty((m, rank), dtype=np.float32)
-    # V = Xᵀ U Σ⁻¹ in float32 (V is stored in float32 anyway; the Gram matrix above,
-    # which decides the singular values, is accumulated in float64).
-    proj = (U / sigma).astype(np.float32)  # (n, r)
+    V = open_basis_memmap(basis_out, m, rank) if basis_out is not None else np.empty((m, rank), dtype=np.float32)
+    proj = basis_projector(sigma, U)  # (n, r)
     for a, b in tqdm(blocks, desc="SVD: basis", disable=not progress, unit="block"):
-        xb = np.asarray(read_columns(a, b), dtype=np.float32)
-        V[a:b] = xb.T @ proj
+        V[a:b] = basis_block(read_columns(a, b), proj)
     if basis_out is not None:
         V.flush()
         del V
-        os.replace(tmp, basis_out)
-        V = np.load(basis_out, mmap_mode="r")
+        V = finish_basis(basis_out)
     return SpectralBasis(features=U * sigma, singular_values=sigma, basis=V)
 
 
@@ -128,7 +158,7 @@ def project(coefficients: np.ndarray, basis: np.ndarray, block_columns: int = 1 
     """α = C V for coefficient rows C (k × m) and a basis V (m × d); float64 (k × d)."""
     C = np.atleast_2d(coefficients)
     out = np.zeros((C.shape[0], basis.shape[1]), dtype=np.float64)
-    for a, b in _column_blocks(basis.shape[0], block_columns):
+    for a, b in column_blocks(basis.shape[0], block_columns):
         out += np.asarray(C[:, a:b], dtype=np.float64) @ np.asarray(basis[a:b], dtype=np.float64)
     return out
 
@@ -139,7 +169,7 @@ def reconstruct(features: np.ndarray, basis: np.ndarray, block_rows: int = 1 << 
     d = alpha.shape[1]
     m = basis.shape[0]
     out = np.empty((alpha.shape[0], m), dtype=np.float32)
-    for a, b in _column_blocks(m, block_rows):
+    for a, b in column_blocks(m, block_rows):
         out[:, a:b] = alpha @ np.asarray(basis[a:b, :d], dtype=np.float64).T
     return out
 
