@@ -126,8 +126,9 @@ class SpectralDataModule(pl.LightningDataModule):
 
     def prepare_data(self) -> None:
         if self.artifact_dir is None:
-            from spodify.encode import prepare_artifact
+            from spodify.encode import check_d_fits, prepare_artifact
 
+            check_d_fits(self.d, self.data_cfg, self.encoder_cfg)  # before minutes of encoding, not after
             self.artifact_dir = Path(prepare_artifact(self.data_cfg, self.encoder_cfg, self.cache_dir, progress=self.progress))
 
     def setup(self, stage: str | None = None) -> None:

@@ -1,0 +1,96 @@
+"""The named experiment configs compose, and every d they sweep fits the basis of their data.
+
+`python train.py -m +experiment=ablation_d` once failed at d = 1000 after encoding and fitting:
+1000 shapes minus the 10 % held out give rank 900. These tests would have caught it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from spodify.config import DataConfig, EncoderConfig, register_configs
+from spodify.data.sources import list_sources
+from spodify.encode import check_d_fits, fit_rank_bound, split_ids
+from spodify.training.datamodule import SpectralDataModule
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+EXPERIMENTS = ["ablation_d", "ablation_loss", "ablation_limiter", "[ablation_d,cpu_schedule]",
+               "[ablation_loss,cpu_schedule]", "[ablation_limiter,cpu_schedule]"]
+
+
+def _compose(*overrides: str):
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF), version_base=None):
+        return compose("train", overrides=list(overrides), return_hydra_config=True)
+
+
+def _swept(cfg, key: str) -> list[str]:
+    params = cfg.hydra.sweeper.params or {}
+    return [v.strip() for v in str(params[key]).split(",")] if key in params else []
+
+
+@pytest.mark.parametrize("n,frac", [(20, 0.1), (1000, 0.1), (1111, 0.1), (57, 0.25), (10, 0.0)])
+def test_bound_counts_the_fit_split(n, frac):
+    data = DataConfig(num_shapes=n, heldout_fraction=frac)
+    ids = [s.id for s in list_sources(data)]
+    assert fit_rank_bound(data, EncoderConfig()) == len(split_ids(ids, frac, data.seed)[0])
+    assert fit_rank_bound(data, EncoderConfig(max_rank=5)) == min(5, len(split_ids(ids, frac, data.seed)[0]))
+    assert fit_rank_bound(DataConfig(num_shapes=n, heldout_fraction=frac, select="random", select_n=3), EncoderConfig()) == 3
+
+
+def test_d_above_the_rank_is_explained():
+    data = DataConfig(num_shapes=20)  # 2 held out → at most 18
+    check_d_fits(18, data, EncoderConfig())
+    with pytest.raises(ValueError, match=r"d=19 exceeds the largest possible basis rank 18.*data.num_shapes >= 21"):
+        check_d_fits(19, data, EncoderConfig())
+    with pytest.raises(ValueError, match=r"rank 900.*data.num_shapes >= 1111"):
+        check_d_fits(1000, DataConfig(num_shapes=1000), EncoderConfig())
+    with pytest.raises(ValueError, match=r"raise encoder.max_rank to >= 12"):
+        check_d_fits(12, data, EncoderConfig(max_rank=10))
+    with pytest.raises(ValueError, match=r"raise data.select_n to >= 6"):
+        check_d_fits(6, DataConfig(num_shapes=20, select="random", select_n=5), EncoderConfig())
+
+
+def test_datamodule_stops_before_encoding(tmp_path):
+    dm = SpectralDataModule(d=19, data_cfg=OmegaConf.structured(DataConfig(num_shapes=20)),
+                            encoder_cfg=OmegaConf.structured(EncoderConfig(resolution=16, workers=0)),
+                            cache_dir=tmp_path, progress=False)
+    with pytest.raises(ValueError, match="data.num_shapes >= 21"):
+        dm.prepare_data()
+    assert not (tmp_path / "stores").exists()  # nothing was encoded
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_experiment_composes_and_every_d_fits(experiment):
+    cfg = _compose(f"+experiment={experiment}")
+    ds = [int(v) for v in _swept(cfg, "d")] or [int(cfg.d)]
+    for d in ds:
+        check_d_fits(d, cfg.data, cfg.encoder)  # raises if the sweep cannot run to the end
+        cfg_d = _compose(f"+experiment={experiment}", f"d={d}")  # the structured schema accepts each run's config
+        assert cfg_d.d == d
+
+
+def test_ablation_d_is_the_paper_sweep():
+    cfg = _compose("+experiment=ablation_d")
+    assert _swept(cfg, "d") == ["256", "512", "786", "1000"]
+    assert fit_rank_bound(cfg.data, cfg.encoder) == 1000  # d ≤ n = 1000, as in the paper
+
+
+def test_ablation_configs_set_what_the_paper_ablates():
+    loss = _compose("+experiment=ablation_loss")
+    assert _swept(loss, "loss.lambda") == ["0", "0.3", "1"] and loss.encoder.limiter == "tanh"
+    lim = _compose("+experiment=ablation_limiter")
+    assert lim.encoder.limiter == "none" and lim.loss["lambda"] == 0.0
+
+
+def test_cpu_schedule_keeps_data_and_encoder():
+    """The preset must not change the artifact's cache key: same data + encoder as without it."""
+    for exp in ("ablation_d", "ablation_loss", "ablation_limiter"):
+        base, cpu = _compose(f"+experiment={exp}"), _compose(f"+experiment=[{exp},cpu_schedule]")
+        strip = lambda c: {k: v for k, v in OmegaConf.to_container(c.encoder).items() if k not in ("workers", "backend")}
+        assert cpu.data == base.data and strip(cpu) == strip(base)
+        assert cpu.num_threads == 1 and cpu.trainer.max_steps < base.trainer.max_steps
