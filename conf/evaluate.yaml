@@ -10,6 +10,7 @@ train: null            # optional folder of training meshes (shape novelty)
 sweep_dir: null        # or: a Hydra multirun directory → one row per run
 num_samples: null      # null: as many as references (the protocol)
 max_references: null
+novelty_train: null     # training shapes for novelty (null: max(4 × references, 256); 0: none)
 n_points: 2048
 normalization: unit_cube   # the paper's; unit_sphere as in PointFlow
 seed: 0

@@ -52,3 +52,8 @@ def test_train_then_evaluate_a_run(real):
     for name in ("metrics.json", "metrics.md", "efficiency.md", "novelty.png"):
         assert (run_dir / "eval" / name).exists(), name
     assert json.loads((run_dir / "samples" / "generation.json").read_text())["num_samples"] == 6
+    # novelty_train=0: the same metrics without the novelty search (sweeps skip their largest Chamfer matrix)
+    lean = evaluate(EvaluateConfig(run_dir=str(run_dir), n_points=256, progress=False, device="cpu",
+                                   novelty_train=0, out_dir=str(base / "eval_lean")))
+    assert "novelty_median" not in lean and not (base / "eval_lean" / "novelty.png").exists()
+    assert lean["mmd_cd"] == pytest.approx(result["mmd_cd"]) and lean["cov_cd"] == result["cov_cd"]

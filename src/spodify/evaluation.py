@@ -50,7 +50,9 @@ class EvaluateConfig:
 
     num_samples: generated shapes to score (None: as many as references, the protocol);
     n_points: points per shape; normalization: unit_cube (paper) | unit_sphere;
-    max_references: cap on references (None: all); emd: also EMD metrics (slow).
+    max_references: cap on references (None: all); emd: also EMD metrics (slow);
+    novelty_train: training shapes that shape novelty searches (None: max(4 × references, 256);
+    0: no novelty, which saves the largest Chamfer matrix in a sweep of many runs).
     """
 
     run_dir: Optional[str] = None
@@ -61,6 +63,7 @@ class EvaluateConfig:
     out_dir: Optional[str] = None
     num_samples: Optional[int] = None
     max_references: Optional[int] = None
+    novelty_train: Optional[int] = None
     n_points: int = 2048
     normalization: str = "unit_cube"
     seed: int = 0
@@ -292,8 +295,8 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
     files = gen["meshes"][:n]
     samples = [trimesh.load(sample_dir / f, force="mesh", process=False) if f else None for f in files]
     refs = _source_meshes(artifact.meta, ref_ids, "references")
-    train_ids = artifact.ids[: max(len(refs) * 4, 256)]
-    train = _source_meshes(artifact.meta, train_ids, "training shapes")
+    n_train = max(len(refs) * 4, 256) if cfg.novelty_train is None else int(cfg.novelty_train)
+    train = _source_meshes(artifact.meta, artifact.ids[:n_train], "training shapes") if n_train > 0 else None
     extra = {"run_dir": str(run_dir), "d": module.d, "artifact": str(artifact.root), **efficiency_row(run_dir, artifact.meta, module.d)}
     out = Path(cfg.out_dir or run_dir / "eval")
     result = evaluate_sets(samples, refs, out, train, cfg, extra)
