@@ -77,4 +77,4 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [ckpt_path, artifact_dir, num_threads, paths.cache_dir, trainer.enable_progress_bar]
+        exclude_keys: [ckpt_path, artifact_dir, num_threads, paths.cache_dir, trainer.enable_progress_bar, experiment]

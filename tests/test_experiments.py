@@ -78,6 +78,8 @@ def test_ablation_d_is_the_paper_sweep():
     cfg = _compose("+experiment=ablation_d")
     assert _swept(cfg, "d") == ["256", "512", "786", "1000"]
     assert fit_rank_bound(cfg.data, cfg.encoder) == 1000  # d ≤ n = 1000, as in the paper
+    # a run's directory is named by its swept values only (d=512), not by the experiment list
+    assert _compose("+experiment=[ablation_d,cpu_schedule]", "d=512").hydra.job.override_dirname == "d=512"
 
 
 def test_ablation_configs_set_what_the_paper_ablates():
