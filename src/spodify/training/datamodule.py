@@ -33,13 +33,26 @@ class DeviceBatches:
     drop_last: drop the last partial batch (only when n ≥ batch_size). Lightning calls
     `sampler.set_epoch(epoch)` before each epoch, and `state_dict`/`load_state_dict`
     let a mid-epoch resume continue with the next batch of the same permutations.
+
+    Under DDP (`world_size` > 1, the same `seed` on every rank) every rank draws the
+    same permutation and takes its shard `perm[rank::world_size]`, cut to n // world_size
+    rows so all ranks serve the same number of batches (DistributedSampler's scheme):
+    one optimiser step sees world_size · batch_size distinct rows. world_size = 1 is
+    the single-device order exactly.
     """
 
     def __init__(
-        self, data: Tensor, batch_size: int, shuffle: bool = True, drop_last: bool = True, seed: int = 0, min_batches: int = 1
+        self, data: Tensor, batch_size: int, shuffle: bool = True, drop_last: bool = True, seed: int = 0, min_batches: int = 1,
+        rank: int = 0, world_size: int = 1,
     ) -> None:
         self.data, self.batch_size, self.shuffle, self.seed = data, int(batch_size), shuffle, int(seed)
-        self.drop_last = drop_last and data.shape[0] >= batch_size
+        self.rank, self.world_size = int(rank), max(1, int(world_size))
+        if not 0 <= self.rank < self.world_size:
+            raise ValueError(f"rank {rank} outside 0..{self.world_size - 1}")
+        self.num_rows = data.shape[0] // self.world_size if self.world_size > 1 else data.shape[0]
+        if self.num_rows < 1:
+            raise ValueError(f"{data.shape[0]} rows cannot be shared among {self.world_size} ranks")
+        self.drop_last = drop_last and self.num_rows >= batch_size
         # One Lightning "epoch" spans several passes over the data when the data set is
         # small (300 shapes = 9 batches): Lightning's per-epoch overhead otherwise
         # dominates the step time (measured: 15.6 it/s at 9 batches per epoch).
@@ -54,7 +67,7 @@ class DeviceBatches:
         self.epoch = int(epoch)
 
     def _batches_per_pass(self) -> int:
-        n = self.data.shape[0]
+        n = self.num_rows
         return n // self.batch_size if self.drop_last else math.ceil(n / self.batch_size)
 
     def __len__(self) -> int:
@@ -68,11 +81,16 @@ class DeviceBatches:
         self._resume = (int(state["epoch"]), int(state["batches"]))
 
     def _order(self, epoch: int, p: int) -> Tensor:
+        """Row indices of pass p of an epoch on this rank: (num_rows,)."""
         n = self.data.shape[0]
         if not self.shuffle:
-            return torch.arange(n, device=self.data.device)
-        g = torch.Generator(device=self.data.device).manual_seed(self.seed + epoch * self.passes + p)
-        return torch.randperm(n, device=self.data.device, generator=g)
+            order = torch.arange(n, device=self.data.device)
+        else:
+            g = torch.Generator(device=self.data.device).manual_seed(self.seed + epoch * self.passes + p)
+            order = torch.randperm(n, device=self.data.device, generator=g)
+        if self.world_size > 1:
+            order = order[self.rank :: self.world_size][: self.num_rows]
+        return order
 
     def __iter__(self) -> Iterator[Tensor]:
         epoch, per_pass = self.epoch, self._batches_per_pass()
@@ -159,9 +177,18 @@ class SpectralDataModule(pl.LightningDataModule):
         trainer = getattr(self, "trainer", None)
         return self.seed + 1_000_003 * (trainer.global_rank if trainer is not None else 0)
 
+    def _ranks(self) -> tuple[int, int]:
+        """(global rank, world size) of the trainer, (0, 1) without one."""
+        trainer = getattr(self, "trainer", None)
+        return (int(trainer.global_rank), int(trainer.world_size)) if trainer is not None else (0, 1)
+
     def train_dataloader(self):
+        """On-device batches: under DDP a shard of one shared permutation per rank (see DeviceBatches).
+        The DataLoader path: Lightning swaps in a DistributedSampler under DDP (seed from seed_everything)."""
         if self.on_device:
-            return DeviceBatches(self.train_alpha, self.batch_size, shuffle=True, seed=self._rank_seed(), min_batches=1000)
+            rank, world = self._ranks()
+            return DeviceBatches(self.train_alpha, self.batch_size, shuffle=True, seed=self.seed, min_batches=1000,
+                                 rank=rank, world_size=world)
         drop = self.train_alpha.shape[0] >= self.batch_size
         g = torch.Generator().manual_seed(self._rank_seed())
         return DataLoader(

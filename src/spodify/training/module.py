@@ -7,6 +7,13 @@ resume needs nothing special. Per-step work stays on the device: loss terms and
 σ-binned sums are accumulated in one tensor and sent to the logger every
 `monitor.log_every_n_steps` steps (one host sync per interval, not per step).
 
+Under DDP (trainer.strategy=ddp): every rank computes α_min, α_max and σ_data from the
+same artifact (identical numbers, no communication); gradients are all-reduced, so
+`net` and hence `net_ema` stay identical on every rank (checked at the end of training:
+`replicas_in_sync`); each rank draws its own noise (seed + rank) on its own shard of the
+data; the logged training sums are all-reduced once per logging interval, so
+TensorBoard (rank 0) shows the loss over all ranks' samples.
+
 The checkpoint's "spodify" entry holds what generation needs besides the weights:
 α_min, α_max, σ_data, d, m, the artifact's path and content hash, the full config.
 """
@@ -101,6 +108,7 @@ class SpoDifyModule(pl.LightningModule):
         self.start_step = 0
         self.t_train_start: Optional[float] = None
         self.interval_rates: list[float] = []
+        self.replicas_in_sync: Optional[bool] = None  # set at the end of a multi-process fit
 
     # --------------------------------------------------------------------- data statistics
 
@@ -272,9 +280,15 @@ class SpoDifyModule(pl.LightningModule):
         hot = self.hot
         if hot.acc is None or hot.acc_steps == 0:
             return
-        v = hot.acc.tolist()
+        world = self._world_size()
+        acc = hot.acc
+        if world > 1:  # every rank flushes at the same steps (acc_steps counts optimiser steps): one all-reduce
+            acc = self.trainer.strategy.reduce(acc.clone(), reduce_op="sum")
+        v = acc.tolist()
+        if world > 1:
+            v[-1] /= world  # the gradient norm is the same on every rank (gradients are all-reduced)
         bins = self.sigma_edges.numel() + 1
-        n = max(hot.acc_count, 1)
+        n = max(hot.acc_count * world, 1)  # equal batches on every rank (DeviceBatches / DistributedSampler)
         metrics = {"train/loss": v[0] / n, "train/loss_alpha": v[1] / n, "train/loss_basis": v[2] / n}
         for name, s, k in zip(self.sigma_bin_names(), v[4 : 4 + bins], v[4 + bins : 4 + 2 * bins]):
             if k > 0:
@@ -294,7 +308,14 @@ class SpoDifyModule(pl.LightningModule):
         hot.acc.zero_()
         hot.acc_steps = hot.acc_count = 0
 
+    def _world_size(self) -> int:
+        return int(self.trainer.world_size) if self._trainer is not None else 1
+
     def on_train_start(self) -> None:
+        if self._world_size() > 1:
+            # Same init on every rank (seed_everything, and DDP broadcasts rank 0's weights), but
+            # independent σ and η per rank: otherwise rank r's k-th sample gets the same noise on every rank.
+            torch.manual_seed(int(self.cfg.seed) + 1_000_003 * int(self.global_rank))
         self.start_step = int(self.global_step)  # > 0 when resumed
         self.t_train_start = time.perf_counter()  # after prepare_data (artifact build) and setup
         self.hot.t_log = None
@@ -303,6 +324,30 @@ class SpoDifyModule(pl.LightningModule):
 
     def on_train_end(self) -> None:
         self._flush_logs(progress_bar=False)
+        if self._world_size() > 1:
+            self.replicas_in_sync = self.check_replicas_in_sync()
+
+    @torch.no_grad()
+    def check_replicas_in_sync(self) -> bool:
+        """Collective: True if `net` and `net_ema` are bitwise the same on every rank.
+
+        Compares per-tensor float64 sums and position-weighted sums (a cheap fingerprint)
+        gathered from all ranks; warns naming the first tensor that differs.
+        """
+        named = [(f"net.{k}", p) for k, p in self.net.named_parameters()]
+        if self.net_ema is not None:
+            named += [(f"net_ema.{k}", p) for k, p in self.net_ema.named_parameters()]
+        fp = torch.stack([torch.stack([p.double().sum(), (p.double().flatten() * torch.arange(1, p.numel() + 1,
+                          device=p.device, dtype=torch.float64).remainder(97)).sum()]) for _, p in named])
+        gathered = self.all_gather(fp)  # (world, tensors, 2)
+        diff = (gathered - gathered[0:1]).abs().amax(dim=(0, 2))
+        if bool((diff > 0).any()):
+            first = named[int(torch.nonzero(diff > 0)[0])][0]
+            import warnings
+
+            warnings.warn(f"DDP replicas differ after training (first: {first}): the EMA is not the same on every rank")
+            return False
+        return True
 
     # --------------------------------------------------------------------- validation on held-out α
 
@@ -320,7 +365,10 @@ class SpoDifyModule(pl.LightningModule):
         ).double()
 
     def on_validation_epoch_end(self) -> None:
-        s = self._val_sums.tolist()
+        sums = self._val_sums
+        if self._world_size() > 1:  # exact over all ranks' rows (whether every rank saw all rows or a shard)
+            sums = self.trainer.strategy.reduce(sums.clone(), reduce_op="sum")
+        s = sums.tolist()
         if s[3] == 0:
             return
         self.log_dict(
@@ -328,6 +376,7 @@ class SpoDifyModule(pl.LightningModule):
             prog_bar=False,
             on_step=False,
             on_epoch=True,
+            sync_dist=True,  # the same number on every rank already (reduced above): the mean keeps it
         )
 
     # --------------------------------------------------------------------- sampling

@@ -7,6 +7,10 @@ multirun/train/<timestamp>/<overrides> in a sweep). It receives
   previews/step_*.png       the preview grids
   run.json                  d, λ, limiter, parameters, steps, wall time, it/s, memory, paths
 
+Several devices or nodes (Lightning DDP): `+trainer=ddp trainer.devices=N trainer.num_nodes=M`
+(conf/trainer/ddp.yaml; docs/scaling.md). Every rank runs this function; only global
+rank 0 writes run.json (with world_size and replicas_in_sync).
+
 Resume: `ckpt_path=last` with `hydra.run.dir=<old run dir>` continues in place;
 `ckpt_path=<file>` resumes from any checkpoint into a new run directory.
 """
@@ -186,9 +190,15 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict[str, Any]:
         "checkpoint": str(last.resolve()),
         "run_dir": str(run_dir.resolve()),
         "interrupted": bool(trainer.interrupted),
+        "world_size": int(trainer.world_size),
+        "strategy": type(trainer.strategy).__name__,
+        "global_batch_size": int(cfg.batch_size) * int(trainer.world_size),
+        "replicas_in_sync": module.replicas_in_sync,
         "command": " ".join(sys.argv),
         "pid": os.getpid(),
     }
+    if not trainer.is_global_zero:  # DDP: rank 0 reports for all (its ranks hold the same weights)
+        return result
     (run_dir / "run.json").write_text(json.dumps(result, indent=2))
     print(f"[train] {steps} steps in {wall:.1f} s ({result['it_per_s'] or 0:.1f} it/s); checkpoint {last}")
     return result
