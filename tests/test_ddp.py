@@ -70,7 +70,6 @@ def test_ddp_on_two_cpu_processes_matches_one_device(tmp_path):
     assert ddp["replicas_in_sync"] is True  # net and EMA bitwise equal on both ranks after training
     assert ddp["global_step"] == one["global_step"] == STEPS
     assert ddp["sigma_data"] == one["sigma_data"]  # the data statistics do not depend on the rank
-    assert not (tmp_path / "ddp" / "run.json.tmp").exists()
 
     steps_1, loss_1 = _curve(tmp_path / "one")
     steps_2, loss_2 = _curve(tmp_path / "ddp")

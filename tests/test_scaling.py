@@ -92,7 +92,7 @@ def test_dask_encoding_and_basis_equal_the_local_path(client, reference, tmp_pat
 
     basis = fit_spectral_basis_dask(client, store, list(report.keys.values()), block_columns=BLOCK,
                                     basis_out=tmp_path / "basis.npy", progress=False)
-    assert isinstance(basis.basis, np.memmap) and not (tmp_path / "basis.npy.tmp").exists()
+    assert isinstance(basis.basis, np.memmap) and not list(tmp_path.glob(".basis.npy.*.tmp"))
     np.testing.assert_allclose(basis.singular_values, ref_basis.singular_values, rtol=1e-10)
     np.testing.assert_allclose(basis.features, ref_basis.features, rtol=1e-8, atol=1e-8 * ref_basis.singular_values[0])
     np.testing.assert_allclose(basis.basis, ref_basis.basis, atol=1e-5)

@@ -257,8 +257,8 @@ def fit_spectral_basis_dask(
         block = fut.result()
         if V is not None:
             V[a:b] = block
-    if basis_out is not None:
-        V = finish_basis(basis_out)
+    if tmp is not None:
+        V = finish_basis(tmp, basis_out)
     return SpectralBasis(features=U * sigma, singular_values=sigma, basis=V)
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import secrets
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -93,15 +94,18 @@ def basis_block(xb: np.ndarray, proj: np.ndarray) -> np.ndarray:
 
 
 def open_basis_memmap(basis_out: str | Path, m: int, rank: int) -> np.memmap:
-    """A new float32 (m, r) .npy memory map at `<basis_out>.tmp` (renamed into place by `finish_basis`)."""
+    """A new float32 (m, r) .npy memory map beside `basis_out` under a name of its own
+    (`.basis.npy.<pid>.<random>.tmp`, so concurrent builders of one artifact never share
+    it); `finish_basis` renames it into place. Its path is the map's `.filename`."""
     basis_out = Path(basis_out)
-    return np.lib.format.open_memmap(basis_out.with_name(basis_out.name + ".tmp"), mode="w+", dtype=np.float32, shape=(m, rank))
+    basis_out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = basis_out.with_name(f".{basis_out.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    return np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(m, rank))
 
 
-def finish_basis(basis_out: str | Path) -> np.ndarray:
-    """Rename the completed `<basis_out>.tmp` into place; returns V as a read-only memory map."""
-    basis_out = Path(basis_out)
-    os.replace(basis_out.with_name(basis_out.name + ".tmp"), basis_out)
+def finish_basis(tmp: str | Path, basis_out: str | Path) -> np.ndarray:
+    """Rename the completed temporary basis `tmp` to `basis_out`; returns V as a read-only memory map."""
+    os.replace(tmp, basis_out)
     return np.load(basis_out, mmap_mode="r")
 
 
@@ -149,8 +153,9 @@ def fit_spectral_basis(
         V[a:b] = basis_block(read_columns(a, b), proj)
     if basis_out is not None:
         V.flush()
+        tmp = V.filename
         del V
-        V = finish_basis(basis_out)
+        V = finish_basis(tmp, basis_out)
     return SpectralBasis(features=U * sigma, singular_values=sigma, basis=V)
 
 
@@ -297,7 +302,7 @@ def save_artifact(
     atomic_write_json(root / "ids.json", {"fit": list(ids), "heldout": list(heldout_ids)})
     atomic_write_json(root / "meta.json", meta)
     digest = artifact_content_hash(root)
-    tmp = root / "content_hash.txt.tmp"
+    tmp = root / f".content_hash.txt.{os.getpid()}.{secrets.token_hex(4)}.tmp"  # concurrent builders: a name each
     tmp.write_text(digest)
     os.replace(tmp, root / "content_hash.txt")
     return SpectralArtifact.load(root)
