@@ -156,6 +156,7 @@ def test_killed_worker_beyond_retries_is_reported_and_a_rerun_completes(client, 
     assert sources[4].id in failed  # the victim (and any task queued on the dead worker)
     assert all("KilledWorker" in f["reason"] for f in report.failures)
     assert report.computed == N - len(failed) and len(_row_files(store)) == N - len(failed)
+    assert not any(store.has(report_key) for report_key in (store.key(s.fingerprint()) for s in sources if s.id in failed))
     assert not list((store.root / "failures").glob("*.json"))  # transient: not remembered as a bad mesh
     client.wait_for_workers(2, timeout=60)
 

@@ -143,7 +143,9 @@ def encode_on_dask(
     completion order; `result` = (id, key, failure reason or None, seconds). A task
     whose worker died more often than the scheduler allows (KilledWorker), or that
     raised inside Dask, is reported as a failure of that mesh but not recorded in
-    the store: a re-run tries it again.
+    the store: a re-run tries it again. The store is the record: a task reported lost
+    whose row is nevertheless there (its worker died after the atomic write, before
+    telling the scheduler) counts as encoded.
     """
     distributed = _require_distributed()
     root = str(Path(store.root).resolve())
@@ -156,7 +158,10 @@ def encode_on_dask(
         try:
             result = fut.result()
         except Exception as exc:  # noqa: BLE001 — a lost worker must not stop the other meshes
-            result = (src.id, key, f"dask: {type(exc).__name__}: {exc}", 0.0)
+            if store.has(key):  # the row was written, then the worker died before reporting: the store decides
+                result = (src.id, key, None, 0.0)
+            else:
+                result = (src.id, key, f"dask: {type(exc).__name__}: {exc}", 0.0)
         fut.release()
         if result[2] is None and not store.has(key):
             raise RuntimeError(
@@ -262,4 +267,26 @@ def fit_spectral_basis_dask(
     return SpectralBasis(features=U * sigma, singular_values=sigma, basis=V)
 
 
-__all__ = ["BACKENDS", "LazyClient", "dask_client", "encoder_client", "encode_on_dask", "fit_spectral_basis_dask"]
+def _project_task(store_root: str, settings: dict, keys: Sequence[str], basis_path: str) -> np.ndarray:
+    from spodify.spectral_basis import project
+
+    rows = CoefficientStore(store_root, settings).matrix(list(keys)).rows(0, len(keys))
+    return project(rows, np.load(basis_path, mmap_mode="r"))
+
+
+def project_dask(client, store: CoefficientStore, keys: Sequence[str], basis_path: str | Path, block_rows: int = 256,
+                 progress: bool = True) -> np.ndarray:
+    """α = C V (k × r, float64) of store rows `keys`, one task per block of `block_rows` rows; V is
+    read from `basis_path` (a .npy on the shared filesystem) by each task, memory-mapped."""
+    distributed = _require_distributed()
+    keys = list(keys)
+    root, path = str(Path(store.root).resolve()), str(Path(basis_path).resolve())
+    spans = list(column_blocks(len(keys), block_rows))
+    futs = {client.submit(_project_task, root, store.settings, keys[a:b], path, pure=False): (a, b) for a, b in spans}
+    parts: dict[int, np.ndarray] = {}
+    for fut in tqdm(distributed.as_completed(futs), total=len(spans), desc="project (dask)", disable=not progress, unit="block"):
+        parts[futs.pop(fut)[0]] = fut.result()
+    return np.concatenate([parts[a] for a, _ in spans])
+
+
+__all__ = ["BACKENDS", "project_dask", "LazyClient", "dask_client", "encoder_client", "encode_on_dask", "fit_spectral_basis_dask"]

@@ -38,6 +38,7 @@ from spodify.sdf import sdf_grid
 from spodify.spectral_basis import (
     SpectralArtifact,
     artifact_is_complete,
+    column_blocks,
     fit_spectral_basis,
     project,
     save_artifact,
@@ -320,9 +321,14 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
             X.columns, n=X.shape[0], m=X.shape[1], max_rank=encoder_cfg.max_rank, basis_out=art_dir / "basis.npy", progress=progress
         )
     svd_seconds = time.perf_counter() - t0
-    if projected_ids:
+    if projected_ids:  # in blocks of rows: 50k ShapeNet rows at R = 256 are 440 GB
         H = store.matrix([report.keys[i] for i in projected_ids])
-        heldout_alpha = project(H.rows(0, H.shape[0]), basis.basis)
+        if client is not None:
+            from spodify.distributed import project_dask
+
+            heldout_alpha = project_dask(client, store, H.keys, art_dir / "basis.npy", progress=progress)
+        else:
+            heldout_alpha = np.concatenate([project(H.rows(a, b), basis.basis) for a, b in column_blocks(H.shape[0], 256)])
     else:
         heldout_alpha = np.zeros((0, basis.singular_values.shape[0]))
 
