@@ -8,6 +8,7 @@ loss schema is built without generated methods (read it as `cfg.loss["lambda"]`)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
@@ -42,6 +43,13 @@ class DataConfig:
     select_n: Optional[int] = None
 
 
+class EncoderBackend(str, Enum):
+    """Where encoding and the SVD run (a str, so `cfg.backend == "dask"` holds)."""
+
+    local = "local"
+    dask = "dask"
+
+
 @dataclass
 class EncoderConfig:
     """The learning-free encoder: normalise → SDF → limiter → DWT low-pass → store → SVD.
@@ -68,7 +76,7 @@ class EncoderConfig:
     wavelet_mode: str = "symmetric"
     max_rank: int = 1000
     workers: int = 2
-    backend: str = "local"
+    backend: EncoderBackend = EncoderBackend.local  # a misspelt value fails at start-up, naming the choices
     scheduler: Optional[str] = None
     pictures: bool = True
 
@@ -235,6 +243,7 @@ def register_configs() -> None:
 __all__ = [
     "DataConfig",
     "EncoderConfig",
+    "EncoderBackend",
     "PathsConfig",
     "LossConfig",
     "ModelConfig",

@@ -71,6 +71,8 @@ def dask_client(scheduler: Optional[str] = None, workers: int = 2) -> Iterator["
         finally:
             client.close()
         return
+    # An in-process scheduler logs every worker start at INFO into Hydra's console and train.log.
+    logging.getLogger("distributed").setLevel(logging.WARNING)
     cluster = distributed.LocalCluster(
         n_workers=max(1, int(workers)),
         threads_per_worker=1,
@@ -91,7 +93,8 @@ class LazyClient:
     and artifact are all cached never starts a cluster). `get()` is None for backend=local."""
 
     def __init__(self, encoder_cfg) -> None:
-        self.backend = _get(encoder_cfg, "backend", "local")
+        backend = _get(encoder_cfg, "backend", "local")
+        self.backend = str(getattr(backend, "value", backend))  # EncoderBackend or a plain string
         if self.backend not in BACKENDS:
             raise ValueError(f"encoder.backend={self.backend!r}: choose one of {', '.join(BACKENDS)}")
         self.scheduler, self.workers = _get(encoder_cfg, "scheduler", None), _get(encoder_cfg, "workers", 2)
