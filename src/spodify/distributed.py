@@ -152,10 +152,12 @@ def encode_on_dask(
     """
     distributed = _require_distributed()
     root = str(Path(store.root).resolve())
-    futures = {
-        client.submit(task, src, root, store.settings, key=f"spodify-encode-{key}-{src.id}", pure=False): (src, key)
-        for src, key in todo
-    }
+    todo = list(todo)
+    n = len(todo)
+    submitted = client.map(task, [src for src, _ in todo], [root] * n, [store.settings] * n,
+                           key=[f"spodify-encode-{key}-{src.id}" for src, key in todo], pure=False)
+    futures = dict(zip(submitted, todo))
+    del submitted
     for fut in distributed.as_completed(futures):
         src, key = futures.pop(fut)
         try:
