@@ -12,32 +12,32 @@ generalised winding number thresholded at ½. Simple and slow: ~56 s and 5 GB at
 256³ for a 31.7k-face mesh. (Where pcu's closest triangle is degenerate its
 barycentrics are NaN; that triangle's distance is then measured here, as a segment.)
 
-``"fast"`` (the default), in three parts:
+``"fast"`` (the default), in three parts, the first two compiled with numba
+(`spodify.distance_kernels`) and threaded over slabs of the grid:
 
 1. *Narrow band, exact.* Every voxel within ``band`` voxels (default 2) of a
-   triangle gets its exact distance: each triangle rasterises the voxels of its
-   bounding box expanded by the band, restricted to the slab |n·(p − a)| ≤ band
-   along its dominant normal axis, and the (voxel, triangle) pairs are evaluated
-   with a branch-free point–triangle distance written as seven linear functions
-   of p (plane offset, three in-plane edge normals, three edge abscissae; no
-   cancellation, so float32 is accurate to ~1e-8) — then a min per voxel. The
-   closest points of the band voxels are recomputed in float64.
-2. *Far field, closest-point propagation.* Off the band each voxel takes the
-   nearest of a set of candidate closest points (surface points, so every
-   candidate distance is an upper bound of the true one). On a pyramid of grids
-   R, R/2, R/4, … down to R/4 (at most 32³), the coarsest grid gets exact closest
-   points (pcu's AABB query); each finer grid starts from the nearest of the 8
-   surrounding coarser points' closest points (and from the band's own closest
-   points where a coarse cell holds band voxels), then forward+backward sweeps
-   along x, y and z let every voxel try its neighbour's closest point
-   (Danielsson-style vector propagation, on offsets c − x so a candidate costs three
-   operations), and on coarse grids every closest point is re-projected exactly onto
-   its propagated triangle. On the finest grid the two voxel layers around the band
-   first try all 26 neighbours, then 8 axis sweeps run (x, y, z, x, y, z, x, y).
-   Measured error off the band: < 0.22/R on the sphere, box, plate, L-shape, chair
-   and CGAL's fandisk at R = 16…256 (tests/test_sdf.py, benchmarks/encode.py); the
-   spec is 1/(4R). This is an empirical bound, not a proof: propagation can in
-   principle miss the closest point behind a concave focus.
+   triangle gets its exact distance (float64): each triangle visits the voxels of
+   its bounding box grown by the band, restricted to the slab |n·(p − a)| ≤ band
+   along its dominant normal axis, and keeps the exact point–triangle distance
+   where it is the smallest so far. Every voxel within the band is visited by every
+   triangle within the band of it, so its value is the exact minimum.
+2. *Far field, closest-triangle propagation.* Every other voxel holds a triangle
+   and its exact distance to that triangle (an upper bound of the true distance,
+   attained by a real triangle — never an interpolated value). The coarsest grid
+   (≤ 32³) is exact everywhere: brute force over Morton-sorted groups of 32
+   triangles, pruned by bounding spheres (this is what resolves concave foci such
+   as a sphere's centre, where no neighbour holds the right triangle). Each finer
+   grid starts from the triangles of the grid of half its size (one-voxel band
+   there), every triangle also seeds the voxel at its centroid, then forward and backward passes along x, y and z let each voxel try its
+   neighbour's triangle, until nothing changes (at most 3 rounds). A voxel only
+   re-tries a neighbour whose triangle changed since that pass last ran (blocks of
+   8³ voxels carry change stamps, so converged regions are skipped), a bounding-
+   sphere test rejects most candidates before the exact distance, and improvements
+   below 0.03 voxels are kept but not propagated. Measured error off the band:
+   ≤ 0.17/R on CGAL's fandisk (31.7k faces), ≤ 0.1/R on a procedural chair at
+   R = 64…128, against brute force (tests/test_sdf.py, benchmarks/encode.py); the
+   spec is 1/(4R). This is an empirical bound, not a proof: propagation along grid
+   axes can in principle miss the closest triangle behind a concave focus.
 3. *Sign, exact generalised winding number without evaluating it on the grid.*
    The mesh is closed algebraically: its boundary edges (edges whose directed uses
    do not cancel, after merging duplicate vertices) are chained into loops and each
@@ -74,21 +74,12 @@ __all__ = [
 ]
 
 BAND_VOXELS = 2.0  # exact distances within this many voxels of the surface
-_COARSEST = 32  # the far-field pyramid stops at or below this resolution (exact there)
-_COARSE_RATIO = 4  # … and at or below R / this
-_CHUNK = 1 << 15  # (voxel, triangle) pairs per vectorised block (cache-sized)
-_PASSES_FINE = 3  # sweep passes on the finest grid
-_PASSES_COARSE = 2  # sweep passes on the coarser grids
-_REFINE_MAX = 1 << 30  # refine closest points on their triangles on coarse grids up to this size
-_SHELL_LAYERS = 2  # voxel layers around the band that relax over their 26 neighbours
-_INIT_CORNERS = 8  # coarse candidates per point (8 = all corners, 4 = the nearest and its 3 face neighbours)
-_PERMS = np.array([[1, 2, 0], [2, 0, 1], [0, 1, 2]])  # dominant normal axis moved last
 
 
 def _workers() -> int:
     """Threads for the fast path: SPODIFY_SDF_THREADS, else OMP_NUM_THREADS, else the CPUs
-    this process may use. numpy releases the GIL inside its loops, so independent slabs of
-    the grid run concurrently."""
+    this process may use (numba's parallel kernels; 1 = the serial kernels, which never
+    start a thread pool — what forked encoder workers use)."""
     for var in ("SPODIFY_SDF_THREADS", "OMP_NUM_THREADS"):
         val = os.environ.get(var)
         if val:
@@ -113,32 +104,6 @@ def _run(tasks: list, workers: int) -> list:
     if pool is None:
         pool = _POOL[workers] = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="spodify-sdf")
     return list(pool.map(lambda t: t(), tasks))
-
-
-def _split(n: int, parts: int) -> list[tuple[int, int]]:
-    parts = max(1, min(parts, n))
-    b = np.linspace(0, n, parts + 1).astype(int)
-    return [(int(b[i]), int(b[i + 1])) for i in range(parts) if b[i + 1] > b[i]]
-
-
-def _transpose(a: np.ndarray, axes: tuple, workers: int, out: np.ndarray | None = None) -> np.ndarray:
-    """np.ascontiguousarray(a.transpose(axes)) in slabs of the output's first axis, threaded."""
-    if out is None:
-        out = np.empty(tuple(a.shape[i] for i in axes), dtype=a.dtype)
-    src = a.transpose(axes)
-
-    def part(lo: int, hi: int) -> None:
-        out[lo:hi] = src[lo:hi]
-
-    _run([lambda lo=lo, hi=hi: part(lo, hi) for lo, hi in _split(out.shape[0], 4 * workers)], workers)
-    return out
-
-
-def _transpose_channels(C: np.ndarray, axes: tuple, workers: int) -> np.ndarray:
-    out = np.empty((C.shape[0],) + tuple(C.shape[1 + i] for i in axes), dtype=C.dtype)
-    for c in range(C.shape[0]):
-        _transpose(C[c], axes, workers, out=out[c])
-    return out
 
 
 def grid_coordinates(resolution: int) -> np.ndarray:
@@ -313,486 +278,113 @@ class _Frames:
         out[a:b, 2] = fz + w * (pz - z * T[11] - fz)
 
 
-def _band(fr: _Frames, R: int, r: float, chunk: int = _CHUNK, workers: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact squared distances of every voxel within r of a triangle.
-
-    Returns D2 (R³,) float32 (inf off the band) and, for every band voxel (ties may
-    repeat a voxel), its flat index and closest triangle."""
-    h = 1.0 / R
-    F = len(fr.s)
-    ax = np.abs(fr.n).argmax(1)
-    ax[~fr.good] = 2
-    perm = _PERMS[ax]
-    sp = np.take_along_axis(fr.s, perm[:, None, :], 2)  # coordinates with the dominant normal axis last
-    npz = np.take_along_axis(fr.n, perm, 1)
-    mp = np.take_along_axis(fr.m, perm[:, None, :], 2)
-    ep = np.take_along_axis(fr.e, perm[:, None, :], 2)
-    lo = np.ceil((sp.min(1) - r + 0.5) * R - 0.5).astype(np.int64).clip(0, R - 1)
-    hi = np.floor((sp.max(1) + r + 0.5) * R - 0.5).astype(np.int64).clip(-1, R - 1)
-    nbox = hi - lo + 1
-    ok = (nbox > 0).all(1)
-    nzabs = np.abs(npz[:, 2])
-    use_slab = fr.good & (nzabs > 0.05)
-    slab = np.floor(2.0 * r / np.where(use_slab, nzabs, 1.0) * R).astype(np.int64) + 2
-    slab = np.where(use_slab, np.minimum(slab, nbox[:, 2]), nbox[:, 2])
-    # the seven linear functions w·p + c, evaluated relative to the box's first voxel
-    W = np.empty((F, 7, 3))
-    O = np.empty((F, 7, 3))
-    W[:, 0], O[:, 0] = npz, sp[:, 0]
-    for i in range(3):
-        W[:, 1 + i], O[:, 1 + i] = mp[:, i], sp[:, i]
-        W[:, 4 + i], O[:, 4 + i] = ep[:, i], sp[:, i] + 0.5 * fr.L[:, i, None] * ep[:, i]
-    plo = (lo + 0.5) * h - 0.5
-    c0 = np.einsum("fjk,fjk->fj", W, plo[:, None, :] - O).astype(np.float32)
-    Wf = W.astype(np.float32)
-    halfL = (0.5 * fr.L).astype(np.float32)
-    notgood = ~fr.good
-    strides = np.array([R * R, R, 1])
-    M = R + 3
-    full_z = slab == nbox[:, 2]  # the whole box height (no per-column window)
-    gkey = (((ax * M + nbox[:, 0]) * M + nbox[:, 1]) * M + slab) * 2 + full_z
-    gkey[~ok] = -1
-    order = np.argsort(gkey, kind="stable")
-    gk = gkey[order]
-    starts = np.flatnonzero(np.r_[True, gk[1:] != gk[:-1]])
-    ends = np.r_[starts[1:], len(gk)]
-    r2 = np.float32(r * r)
-    def group(s0: int, e0: int):
-        t0 = order[s0]
-        nx, ny, nz = int(nbox[t0, 0]), int(nbox[t0, 1]), int(slab[t0])
-        full = nz == nbox[t0, 2]
-        st = strides[perm[t0]]
-        ncol = nx * ny
-        per = ncol * nz
-        kk, xx, yy = np.meshgrid(np.arange(nz), np.arange(nx), np.arange(ny), indexing="ij")  # pair order (k, x, y)
-        Q = np.stack([xx.ravel() * h, yy.ravel() * h, kk.ravel() * h, np.ones(per)]).astype(np.float32)
-        colx = np.repeat(np.arange(nx), ny)
-        coly = np.tile(np.arange(ny), nx)
-        kofs = (np.arange(nz) * st[2])[:, None]
-        step = max(1, chunk // per)
-        res = []
-        for c in range(s0, e0, step):
-            ids = order[c : min(e0, c + step)]
-            T = len(ids)
-            A = np.concatenate([Wf[ids], c0[ids, :, None]], 2).transpose(1, 0, 2).reshape(7 * T, 4)
-            lin = (A @ Q).reshape(7, T, nz, ncol)
-            if full:
-                z0 = np.broadcast_to(lo[ids, 2][:, None], (T, ncol))
-            else:  # per column, the first voxel of the slab around the plane
-                Nt = npz[ids]
-                cx = plo[ids, 0][:, None] + colx * h
-                cy = plo[ids, 1][:, None] + coly * h
-                zc = sp[ids, 0, 2][:, None] - (Nt[:, 0, None] * (cx - sp[ids, 0, 0][:, None]) + Nt[:, 1, None] * (cy - sp[ids, 0, 1][:, None])) / Nt[:, 2, None]
-                z0 = np.ceil((zc - (r / np.abs(Nt[:, 2]))[:, None] + 0.5) * R - 0.5).astype(np.int64)
-                z0 = np.clip(z0, lo[ids, 2][:, None], (hi[ids, 2] - nz + 1)[:, None])
-                off = ((z0 - lo[ids, 2][:, None]) * h).astype(np.float32)
-                lin += (Wf[ids, :, 2].T[:, :, None] * off[None])[:, :, None, :]
-            d2 = np.square(lin[0])
-            inpl = None
-            smin = None
-            for i in range(3):
-                sg, tau = lin[1 + i], lin[4 + i]
-                np.abs(tau, out=tau)
-                tau -= halfL[ids, i][:, None, None]
-                np.maximum(tau, np.float32(0), out=tau)
-                np.square(tau, out=tau)
-                smin = sg.copy() if smin is None else np.minimum(smin, sg, out=smin)
-                np.square(sg, out=sg)
-                sg += tau
-                inpl = sg if inpl is None else np.minimum(inpl, sg, out=inpl)
-            outside = smin < 0
-            if notgood[ids].any():
-                outside |= notgood[ids][:, None, None]
-            inpl *= outside
-            d2 += inpl
-            keep = np.flatnonzero(d2.reshape(-1) <= r2)
-            if len(keep) == 0:
-                continue
-            colbase = (lo[ids, 0][:, None] + colx) * st[0] + (lo[ids, 1][:, None] + coly) * st[1] + z0 * st[2]
-            flat = (colbase[:, None, :] + kofs).reshape(-1)
-            res.append((flat[keep], d2.reshape(-1)[keep], ids[keep // per]))
-        return res
-
-    jobs = []
-    for s0, e0 in zip(starts, ends):
-        if gk[s0] < 0:
-            continue
-        per = int(nbox[order[s0], 0] * nbox[order[s0], 1] * slab[order[s0]])
-        step = max(1, (8 * chunk) // per)  # several chunks per job
-        for c in range(s0, e0, step):
-            jobs.append((c, min(e0, c + step)))
-    out = _run([lambda j=j: group(*j) for j in jobs], workers)
-    idx_l = [r[0] for rs in out for r in rs]
-    d2_l = [r[1] for rs in out for r in rs]
-    tri_l = [r[2] for rs in out for r in rs]
-    D2 = np.full(R**3, np.inf, dtype=np.float32)
-    if not idx_l:
-        return D2, np.zeros(0, np.int64), np.zeros(0, np.int64)
-    idx = np.concatenate(idx_l)
-    d2 = np.concatenate(d2_l)
-    tri = np.concatenate(tri_l)
-    np.minimum.at(D2, idx, d2)
-    win = np.flatnonzero(D2[idx] == d2)
-    return D2, idx[win], tri[win]
-
-
 # --------------------------------------------------------------------------- #
-# far field: closest-point candidates on a pyramid, then sweeps
+# unsigned distance, compiled: exact band + closest-triangle propagation
 # --------------------------------------------------------------------------- #
-def _coords32(R: int) -> np.ndarray:
-    return grid_coordinates(R).astype(np.float32)
-
-
-def _exact_feet(v: np.ndarray, f: np.ndarray, fr: "_Frames", R: int) -> np.ndarray:
-    """Closest points and triangles (4, R, R, R) float32 (x, y, z, triangle id) of
-    every cell centre, through pcu's closest triangle."""
-    p = grid_points(R)
-    _, fid, _ = pcu.closest_points_on_mesh(p, v, f)  # libigl's AABB query, no sign (several × faster)
-    fid = np.asarray(fid, dtype=np.int64)
-    foot = fr.closest_points(p, fid)  # recomputed on pcu's closest triangle: exactly on the surface
-    out = np.empty((4, R, R, R), np.float32)
-    out[:3] = foot.T.reshape(3, R, R, R)
-    out[3] = fid.reshape(R, R, R)
-    return out
-
-
-def _seed(idx: np.ndarray, feet: np.ndarray, Rf: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per cell of the grid at Rf/2: the best of the given fine points' closest points.
-
-    idx: flat fine indices, feet (P, 3). Returns (coarse flat indices, their feet)."""
-    Rc = Rf // 2
-    i, j, k = np.unravel_index(idx, (Rf, Rf, Rf))
-    i, j, k = i // 2, j // 2, k // 2
-    ci = (i * Rc + j) * Rc + k
-    g = grid_coordinates(Rc)
-    dd = ((g[i] - feet[:, 0]) ** 2 + (g[j] - feet[:, 1]) ** 2 + (g[k] - feet[:, 2]) ** 2).astype(np.float32)
-    best = np.full(Rc**3, np.inf, dtype=np.float32)
-    np.minimum.at(best, ci, dd)
-    win = np.flatnonzero(best[ci] == dd)
-    cw, first = np.unique(ci[win], return_index=True)
-    return cw, feet[win[first]]
-
-
-def _from_coarse(Cc: np.ndarray, R: int, nch: int | None = None, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Every point of the R-grid takes the nearest of the closest points of the 8
-    surrounding points of the R/2-grid. Cc (k, R/2, R/2, R/2) with channels x, y, z[, …]
-    → D2 (R, R, R), C (nch, R, R, R)."""
-    Rc = R // 2
-    nch = Cc.shape[0] if nch is None else nch
-    Cp = np.pad(Cc[:nch], ((0, 0), (1, 1), (1, 1), (1, 1)), mode="edge")  # Cp[:, J+1] = coarse J, clamped
-    g = _coords32(R)
-    D2 = np.empty((R, R, R), np.float32)
-    C = np.empty((nch, R, R, R), np.float32)
-    # fine index parity: even i = 2J lies between coarse J-1 and J (padded J, J+1), odd
-    # i = 2J+1 between coarse J and J+1 (padded J+1, J+2): (fine slice, padded lower corner)
-    cls = [(slice(0, None, 2), 0), (slice(1, None, 2), 1)]
-    slab = max(1, (1 << 15) // (Rc * Rc))
-
-    def task(sx, ox, sy, oy, sz, oz, a, b):
-        gx, gy, gz = g[sx][a:b, None, None], g[sy][:, None], g[sz][None, :]
-        best = bf = None
-        for dx, dy, dz in _corner_list(ox, oy, oz):
-            X0, Y0, Z0 = ox + dx + a, oy + dy, oz + dz
-            cand = Cp[:, X0 : X0 + (b - a), Y0 : Y0 + Rc, Z0 : Z0 + Rc]
-            d = np.subtract(gx, cand[0])
-            np.square(d, out=d)
-            u = np.subtract(gy, cand[1])
-            np.square(u, out=u)
-            d += u
-            np.subtract(gz, cand[2], out=u)
-            np.square(u, out=u)
-            d += u
-            if best is None:
-                best, bf = d, cand.copy()
-            else:
-                m = np.less(d, best)
-                np.copyto(best, d, where=m)
-                for ch in range(nch):
-                    np.copyto(bf[ch], cand[ch], where=m)
-        D2[sx, sy, sz][a:b] = best
-        C[:, sx, sy, sz][:, a:b] = bf
-
-    tasks = []
-    for sx, ox in cls:
-        for sy, oy in cls:
-            for sz, oz in cls:
-                for a in range(0, Rc, slab):
-                    tasks.append(lambda args=(sx, ox, sy, oy, sz, oz, a, min(Rc, a + slab)): task(*args))
-    _run(tasks, workers)
-    return D2, C
-
-
-def _corner_list(ox: int, oy: int, oz: int) -> list[tuple[int, int, int]]:
-    """The coarse corners (offsets 0/1 per axis) tried by a fine parity class, nearest first."""
-    near = (1 - ox, 1 - oy, 1 - oz)  # even fine index (offset 0) is nearer the upper corner
-    allc = [(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)]
-    allc.sort(key=lambda t: sum(t[i] != near[i] for i in range(3)))
-    return allc[:_INIT_CORNERS]
-
-
-def _sweep_first_axis(D2: np.ndarray, O0: np.ndarray, O1: np.ndarray, O2: np.ndarray, h: float, extra: tuple = (), workers: int = 1) -> None:
-    """Threaded over independent row blocks (axis 1) of `_sweep_rows`."""
-    parts = _split(D2.shape[1], workers)
-    _run([lambda lo=lo, hi=hi: _sweep_rows(D2[:, lo:hi], O0[:, lo:hi], O1[:, lo:hi], O2[:, lo:hi], h, tuple(c[:, lo:hi] for c in extra)) for lo, hi in parts], workers)
-
-
-def _sweep_rows(D2: np.ndarray, O0: np.ndarray, O1: np.ndarray, O2: np.ndarray, h: float, extra: tuple) -> None:
-    """Forward and backward sweep along axis 0: every point tries its predecessor's
-    closest point. The closest points are stored as offsets o = c − x (O0 along axis 0),
-    so the predecessor's candidate costs |o − s·h·e0|² = D2 − 2·s·h·o0 + h² (3 operations
-    instead of 8) and only o0 changes on the way; `extra` channels travel along."""
-    R = D2.shape[0]
-    t = np.empty(D2.shape[1:], np.float32)
-    u = np.empty_like(t)
-    m = np.empty(D2.shape[1:], bool)
-    hh = np.float32(h * h)
-    for ks, step in ((range(1, R), 1), (range(R - 2, -1, -1), -1)):
-        sh = np.float32(step * h)
-        m2 = np.float32(-2.0 * step * h)
-        for k in ks:
-            p = k - step
-            np.multiply(O0[p], m2, out=t)
-            t += D2[p]
-            t += hh
-            np.less(t, D2[k], out=m)
-            if not m.any():
-                continue
-            np.copyto(D2[k], t, where=m)
-            np.subtract(O0[p], sh, out=u)
-            np.copyto(O0[k], u, where=m)
-            np.copyto(O1[k], O1[p], where=m)
-            np.copyto(O2[k], O2[p], where=m)
-            for c in extra:
-                np.copyto(c[k], c[p], where=m)
-
-
-def _offsets(C: np.ndarray, sign: float, workers: int) -> None:
-    """In place: closest points → offsets from the cell centre (sign −1) or back (+1)."""
-    R = C.shape[1]
-    g = _coords32(R) * np.float32(sign)
-
-    def part(lo: int, hi: int) -> None:
-        C[0, lo:hi] += g[lo:hi, None, None]
-        C[1, lo:hi] += g[None, :, None]
-        C[2, lo:hi] += g[None, None, :]
-
-    _run([lambda lo=lo, hi=hi: part(lo, hi) for lo, hi in _split(R, 4 * workers)], workers)
-
-
-def _sweeps(D2: np.ndarray, C: np.ndarray, passes: int = 1, need_feet: bool = True, workers: int = 1) -> tuple[np.ndarray, np.ndarray | None]:
-    """About `passes` × (forward + backward sweeps along x, y and z). D2 (R,R,R),
-    C (nch,R,R,R) with channels x, y, z[, extra…] (closest points, modified). Each memory
-    layout sweeps its first two axes (the second through a view whose rows stay
-    contiguous); layouts cycle (x,y,z) → (z,x,y) → (y,z,x) → (x,y,z) with one
-    transposition each, and the sequence stops after 3·passes axis sweeps or, for
-    passes ≥ 3, one early in the original layout (x, y, z, x, y, z, x, y for passes=3).
-    D2 is recomputed from the offsets at the end (no drift from the recurrence).
-    Returns (D2, C) in (x, y, z) layout (C None if not needed)."""
-    R = D2.shape[0]
-    h = 1.0 / R
-    _offsets(C, -1.0, workers)
-    n_sweeps = 3 * passes
-    if passes >= 3:
-        n_sweeps = 3 * passes - 1  # end in the original layout: saves two transpositions
-    ax = (0, 1, 2)
-    done = 0
-    while True:
-        for j in (0, 1):
-            if done >= n_sweeps:
-                break
-            o = [ax[j]] + [a for a in ax if a != ax[j]]
-            if j == 0:
-                Dv, Cv = D2, C
-            else:
-                Dv, Cv = np.moveaxis(D2, 1, 0), np.moveaxis(C, 2, 1)
-            _sweep_first_axis(Dv, Cv[o[0]], Cv[o[1]], Cv[o[2]], h, tuple(Cv[3:]), workers)
-            done += 1
-        if done >= n_sweeps:
-            break
-        D2 = _transpose(D2, (2, 0, 1), workers)
-        C = _transpose_channels(C, (2, 0, 1), workers)
-        ax = (ax[2], ax[0], ax[1])
-    back = tuple(ax.index(a) for a in (0, 1, 2))
-    if back != (0, 1, 2):
-        C = _transpose_channels(C if need_feet else C[:3], back, workers)
-    # exact squared distances from the offsets
-    def sq(lo: int, hi: int) -> None:
-        np.square(C[0, lo:hi], out=D2[lo:hi])
-        D2[lo:hi] += np.square(C[1, lo:hi])
-        D2[lo:hi] += np.square(C[2, lo:hi])
-
-    if back != (0, 1, 2):
-        D2 = np.empty((R, R, R), np.float32)
-    _run([lambda lo=lo, hi=hi: sq(lo, hi) for lo, hi in _split(R, 4 * workers)], workers)
-    if not need_feet:
-        return D2, None
-    _offsets(C, 1.0, workers)
-    return D2, C
-
-
-def _refine_on_triangles(D2: np.ndarray, C: np.ndarray, fr: "_Frames", workers: int = 1) -> None:
-    """Replace every closest point by the exact closest point on its propagated
-    triangle (channel 3) where that is nearer. In place."""
-    R = D2.shape[0]
-    g = _coords32(R)
-    P = np.stack(np.meshgrid(g, g, g, indexing="ij"), 0).reshape(3, -1).T
-    tri = C[3].reshape(-1).astype(np.int64)
-    ft = fr.closest_points(P, tri, dtype=np.float32, workers=workers)
-    dd = ((P - ft) ** 2).sum(1)
-    flat = D2.reshape(-1)
-    better = np.flatnonzero(dd < flat)
-    flat[better] = dd[better]
-    C.reshape(C.shape[0], -1)[:3, better] = ft[better].T
-
-
-def _dilate(mask: np.ndarray, steps: int) -> np.ndarray:
-    """Binary dilation by a 3×3×3 cube, `steps` times (separable shifted ORs)."""
-    out = mask.copy()
-    for _ in range(steps):
-        for ax in range(3):
-            src = out.copy()
-            sl_a = [slice(None)] * 3
-            sl_b = [slice(None)] * 3
-            sl_a[ax], sl_b[ax] = slice(1, None), slice(None, -1)
-            out[tuple(sl_a)] |= src[tuple(sl_b)]
-            out[tuple(sl_b)] |= src[tuple(sl_a)]
-    return out
-
-
-_OFFS26 = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)])
-
-
-def _relax_shell(D2: np.ndarray, C: np.ndarray, band_idx: np.ndarray, layers: int, workers: int = 1) -> None:
-    """Voxels within `layers` (chessboard) of the band, layer by layer outwards, try
-    the closest points of their 26 neighbours. In place on D2 (R,R,R), C (3,R,R,R)."""
-    R = D2.shape[0]
-    known = np.zeros(R**3, bool)
-    known[band_idx] = True
-    known = known.reshape(R, R, R)
-    g = _coords32(R)
-    Df = D2.reshape(-1)
-    Cf = C.reshape(3, -1)
-    offs = (_OFFS26[:, 0] * R + _OFFS26[:, 1]) * R + _OFFS26[:, 2]
-    for _ in range(layers):
-        grown = _dilate(known, 1)
-        layer = np.flatnonzero((grown & ~known).reshape(-1))
-        known = grown
-        if len(layer) == 0:
-            break
-        def part(lay: np.ndarray):
-            i, j, k = np.unravel_index(lay, (R, R, R))
-            edge = (i == 0) | (i == R - 1) | (j == 0) | (j == R - 1) | (k == 0) | (k == R - 1)
-            px, py, pz = g[i], g[j], g[k]
-            best = Df[lay].copy()
-            arg = np.full(len(lay), -1, np.int8)
-            for o in range(26):
-                nb = lay + offs[o]
-                if edge.any():
-                    a, b, c = _OFFS26[o]
-                    nb[edge] = (np.clip(i[edge] + a, 0, R - 1) * R + np.clip(j[edge] + b, 0, R - 1)) * R + np.clip(k[edge] + c, 0, R - 1)
-                d = np.square(px - Cf[0, nb])
-                d += np.square(py - Cf[1, nb])
-                d += np.square(pz - Cf[2, nb])
-                m = d < best
-                np.copyto(best, d, where=m)
-                np.copyto(arg, np.int8(o), where=m)
-            upd = np.flatnonzero(arg >= 0)
-            src = lay[upd] + offs[arg[upd]]
-            eu = edge[upd]
-            if eu.any():
-                oo = _OFFS26[arg[upd][eu]]
-                src[eu] = (np.clip(i[upd][eu] + oo[:, 0], 0, R - 1) * R + np.clip(j[upd][eu] + oo[:, 1], 0, R - 1)) * R + np.clip(k[upd][eu] + oo[:, 2], 0, R - 1)
-            return lay[upd], src, best[upd]
-
-        res = _run([lambda lo=lo, hi=hi: part(layer[lo:hi]) for lo, hi in _split(len(layer), workers)], workers)
-        vals = [Cf[:, src] for _, src, _ in res]  # read every source before any write
-        for (dst, _, bd), val in zip(res, vals):
-            Cf[:, dst] = val
-            Df[dst] = bd
-
-
-def _apply_seeds(D2: np.ndarray, C: np.ndarray, sidx: np.ndarray, sfeet: np.ndarray) -> None:
-    """Where a seed (a closest point found on a finer grid) is nearer, take it."""
-    R = D2.shape[0]
-    g = grid_coordinates(R)
-    si, sj, sk = np.unravel_index(sidx, (R, R, R))
-    sd = ((g[si] - sfeet[:, 0]) ** 2 + (g[sj] - sfeet[:, 1]) ** 2 + (g[sk] - sfeet[:, 2]) ** 2).astype(np.float32)
-    flat = D2.reshape(-1)
-    better = sd < flat[sidx]
-    flat[sidx[better]] = sd[better]
-    nch = C.shape[0]
-    C.reshape(nch, -1)[:, sidx[better]] = sfeet[better, :nch].T
-
-
-def _pyramid(R: int, coarsest: int | None = None) -> list[int]:
-    """R, R/2, … while even, down to the first size ≤ `coarsest` (default R/8 within
-    [8, _COARSEST]); at least one step below R when R ≥ 16, so that small grids
-    exercise the propagation too. The last size gets exact closest points."""
-    if coarsest is None:
-        coarsest = min(_COARSEST, max(8, R // _COARSE_RATIO))
-    levels = [R]
-    while levels[-1] % 2 == 0 and levels[-1] >= 16 and (levels[-1] > coarsest or len(levels) == 1):
-        levels.append(levels[-1] // 2)
-    return levels
+_SWEEP_CYCLES = 3  # at most this many rounds of ±x, ±y, ±z passes (stops when nothing changes)
+_PROPAGATE_TOL = 0.03  # improvements smaller than this (voxels) are kept but not propagated
+_COARSE_START = 32  # grids above this size start from the closest triangles of the R/2 grid
 
 
 def unsigned_distance_grid(vertices: np.ndarray, faces: np.ndarray, resolution: int, band: float = BAND_VOXELS, workers: int | None = None) -> np.ndarray:
     """Unsigned distance at the R³ cell centres, float32 (R, R, R): exact within
-    `band` voxels of the surface, closest-point propagation elsewhere (see module doc)."""
+    `band` voxels of the surface, closest-triangle propagation elsewhere (module doc)."""
     v, f = _check_mesh(vertices, faces)
-    R = int(resolution)
-    h = 1.0 / R
     W = _workers() if workers is None else max(1, int(workers))
-    if R**3 < (1 << 20):  # small grids: thread hand-offs cost more than they save
-        W = 1
     fr = _Frames(v, f)
-    r = max(float(band), 0.5) * h * (1.0 + 1e-6)
-    D2, widx, wtri = _band(fr, R, r, workers=W)
-    del D2
-    # exact closest points and distances of the band voxels, float64
-    ii = np.unravel_index(widx, (R, R, R))
-    g64 = grid_coordinates(R)
-    p = np.stack([g64[ii[0]], g64[ii[1]], g64[ii[2]]], 1)
-    feet = fr.closest_points(p, wtri, workers=W)
-    dband = np.linalg.norm(p - feet, axis=1)
-    del p, ii
+    D2, _ = _udf_level(fr, fr.table(np.float64), int(resolution), band, W)
+    return np.sqrt(D2).astype(np.float32).reshape((int(resolution),) * 3)
 
-    levels = _pyramid(R)
-    with_tri = len(f) < (1 << 24)  # triangle ids travel as float32 channel
-    # bottom-up: the band's closest points (and triangles) seed the coarser grids
-    seeds = []
-    sidx, sfeet, Rf = widx, np.concatenate([feet, wtri[:, None].astype(np.float64)], 1), R
-    for Rc in levels[1:]:
-        sidx, sfeet = _seed(sidx, sfeet, Rf)
-        seeds.append((sidx, sfeet))
-        Rf = Rc
-    # top-down: exact closest points on the coarsest grid, then candidates + sweeps
-    Cc = _exact_feet(v, f, fr, levels[-1])
-    if len(levels) == 1:
-        gg = _coords32(R)
-        C = Cc[:3].copy()
-        D2f = np.square(gg[:, None, None] - C[0]) + np.square(gg[None, :, None] - C[1]) + np.square(gg[None, None, :] - C[2])
-    else:
-        for li in range(len(levels) - 2, 0, -1):
-            Rl = levels[li]
-            D2l, Cl = _from_coarse(Cc, Rl, workers=W)
-            _apply_seeds(D2l, Cl, *seeds[li - 1])
-            D2l, Cl = _sweeps(D2l, Cl, passes=_PASSES_COARSE, workers=W)
-            if with_tri and Rl <= _REFINE_MAX:
-                _refine_on_triangles(D2l, Cl, fr, W)
-            Cc = Cl
-        D2f, C = _from_coarse(Cc, R, nch=3, workers=W)
-    del Cc
-    # the finest grid: band voxels exact, then the sweeps
-    D2f.reshape(-1)[widx] = (dband * dband).astype(np.float32)
-    C.reshape(3, -1)[:, widx] = feet.T
-    if _SHELL_LAYERS:
-        _relax_shell(D2f, C, widx, _SHELL_LAYERS, W)
-    D2f, _ = _sweeps(D2f, C, passes=_PASSES_FINE, need_feet=False, workers=W)
-    del C
-    out = np.sqrt(D2f, out=D2f)
-    out.reshape(-1)[widx] = dband
-    return out
+
+def _spheres(fr: "_Frames") -> np.ndarray:
+    """(F, 4) a bounding sphere of every triangle: centroid, radius (slightly grown)."""
+    cen = fr.s.mean(1)
+    return np.concatenate([cen, np.linalg.norm(fr.s - cen[:, None], axis=2).max(1, keepdims=True) * (1 + 1e-9) + 1e-12], 1)
+
+
+def _triangle_groups(fr: "_Frames", sph: np.ndarray, size: int = 32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Triangles sorted along a Morton curve of their centroids, in groups of `size`:
+    (order (F,), group starts (G + 1,), group bounding spheres (G, 4))."""
+    q = np.clip(((sph[:, :3] + 0.5) * 1024).astype(np.int64), 0, 1023)
+    code = np.zeros(len(q), np.int64)
+    for b in range(10):
+        for a in range(3):
+            code |= ((q[:, a] >> b) & 1) << (3 * b + a)
+    order = np.argsort(code, kind="stable").astype(np.int64)
+    gstart = np.arange(0, len(order) + size, size).clip(max=len(order))
+    gstart = np.unique(gstart).astype(np.int64)
+    G = len(gstart) - 1
+    gsph = np.empty((G, 4))
+    for g in range(G):
+        members = order[gstart[g] : gstart[g + 1]]
+        c = sph[members, :3].mean(0)
+        gsph[g, :3] = c
+        gsph[g, 3] = (np.linalg.norm(sph[members, :3] - c, axis=1) + sph[members, 3]).max() * (1 + 1e-9) + 1e-12
+    return order, gstart, gsph
+
+
+def _udf_level(fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, stats: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(D2 (R³,) float64, T (R³,) int32) on the R-grid: exact band, start from the
+    R/2 grid (recursively) above _COARSE_START, closest-triangle sweeps to convergence."""
+    from spodify import distance_kernels as K
+
+    h = 1.0 / R
+    r = max(float(band), 0.5) * h * (1.0 + 1e-6)
+    parallel = W > 1 and R >= 128  # thread hand-offs cost more than they save on small grids
+    if parallel:
+        import numba
+
+        numba.set_num_threads(min(W, numba.config.NUMBA_NUM_THREADS))
+    Tc = None
+    if R > _COARSE_START and R % 2 == 0:  # coarser grids only seed this one: a thin band does
+        _, Tc = _udf_level(fr, tab, R // 2, 1.0, W, stats)
+    lo = np.clip(np.ceil((fr.s.min(1) - r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
+    hi = np.clip(np.floor((fr.s.max(1) + r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
+    D2 = np.full(R**3, np.inf)
+    T = np.full(R**3, -1, np.int32)
+    slabs = np.unique(np.linspace(0, R, min(R, 8 * W) + 1).astype(np.int64))
+    (K.band if parallel else K.band_serial)(tab, lo, hi, R, r, D2, T, slabs)
+    fixed = np.isfinite(D2)
+    coarsest = Tc is None
+    if not coarsest:
+        (K.from_coarse if parallel else K.from_coarse_serial)(tab, Tc, R // 2, D2, T, fixed, R)
+        del Tc
+    # every triangle seeds the cell nearest its centroid (so no part is ever missed,
+    # and a mesh whose band holds no cell still propagates)
+    c = np.clip(np.floor((fr.s.mean(1) + 0.5) * R), 0, R - 1).astype(np.int64)
+    cidx = (c[:, 0] * R + c[:, 1]) * R + c[:, 2]
+    free = ~fixed[cidx]
+    if free.any():
+        g = grid_coordinates(R)
+        ci, tri = cidx[free], np.flatnonzero(free)
+        p = np.stack([g[c[free, 0]], g[c[free, 1]], g[c[free, 2]]], 1)
+        d2 = np.sum((p - fr.closest_points(p, tri)) ** 2, axis=1)
+        better = d2 < D2[ci]
+        ci, tri, d2 = ci[better], tri[better], d2[better]
+        np.minimum.at(D2, ci, d2)
+        win = D2[ci] == d2
+        T[ci[win]] = tri[win].astype(np.int32)
+    sph = _spheres(fr)
+    stamp = np.zeros(R**3, np.int32)
+    bstamp = np.zeros(-(-R // K._B) ** 3, np.int32)
+    sweep = K.sweep if parallel else K.sweep_serial
+    last = {}
+    P = 0
+    for _ in range(1 if coarsest else _SWEEP_CYCLES):
+        changed = 0
+        for axis in (0, 1, 2):
+            for forward in (True, False):
+                P += 1
+                changed += sweep(tab, sph, D2, T, fixed, stamp, bstamp, P, last.get((axis, forward), -1), _PROPAGATE_TOL * h, R, axis, forward)
+                last[(axis, forward)] = P
+        if stats is not None:
+            stats.setdefault(R, []).append(changed)
+        if changed == 0:
+            break
+    if coarsest:  # exact everywhere (brute force, pruned by the propagated upper bounds)
+        order, gstart, gsph = _triangle_groups(fr, sph)
+        (K.exact_grid if parallel else K.exact_grid_serial)(tab, sph, gsph, gstart, order, D2, T, fixed, R)
+    return D2, T
 
 
 # --------------------------------------------------------------------------- #
