@@ -44,6 +44,15 @@ CGAL_MEMBER = "data/meshes/fandisk_large.off"
 
 
 def rss_mb() -> float:
+    """Peak RSS of this process in MB: VmHWM (reset at exec; ru_maxrss can report the
+    forking parent's peak instead)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 

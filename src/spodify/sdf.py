@@ -24,17 +24,19 @@ barycentrics are NaN; that triangle's distance is then measured here, as a segme
 2. *Far field, closest-triangle propagation.* Every other voxel holds a triangle
    and its exact distance to that triangle (an upper bound of the true distance,
    attained by a real triangle — never an interpolated value). The coarsest grid
-   (≤ 32³) is exact everywhere: brute force over Morton-sorted groups of 32
+   of the pyramid R, R/2, …, the finest with cells × faces ≤ 2²⁴ (but at least
+   16³), is exact everywhere: brute force over Morton-sorted groups of 32
    triangles, pruned by bounding spheres (this is what resolves concave foci such
    as a sphere's centre, where no neighbour holds the right triangle). Each finer
    grid starts from the triangles of the grid of half its size (one-voxel band
-   there), every triangle also seeds the voxel at its centroid, then forward and backward passes along x, y and z let each voxel try its
-   neighbour's triangle, until nothing changes (at most 3 rounds). A voxel only
+   there), every triangle also seeds the voxel at its centroid, then forward and
+   backward passes along x, y and z let each voxel try its neighbour's triangle,
+   until nothing changes (at most 3 rounds). A voxel only
    re-tries a neighbour whose triangle changed since that pass last ran (blocks of
    8³ voxels carry change stamps, so converged regions are skipped), a bounding-
    sphere test rejects most candidates before the exact distance, and improvements
    below 0.03 voxels are kept but not propagated. Measured error off the band:
-   ≤ 0.17/R on CGAL's fandisk (31.7k faces), ≤ 0.1/R on a procedural chair at
+   ≤ 0.24/R on CGAL's fandisk (31.7k faces), ≤ 0.1/R on a procedural chair at
    R = 64…128, against brute force (tests/test_sdf.py, benchmarks/encode.py); the
    spec is 1/(4R). This is an empirical bound, not a proof: propagation along grid
    axes can in principle miss the closest triangle behind a concave focus.
@@ -283,7 +285,7 @@ class _Frames:
 # --------------------------------------------------------------------------- #
 _SWEEP_CYCLES = 3  # at most this many rounds of ±x, ±y, ±z passes (stops when nothing changes)
 _PROPAGATE_TOL = 0.03  # improvements smaller than this (voxels) are kept but not propagated
-_COARSE_START = 32  # grids above this size start from the closest triangles of the R/2 grid
+_EXACT_BUDGET = 1 << 24  # the pyramid's exact (brute-force) grid: the largest with cells × faces ≤ this
 
 
 def unsigned_distance_grid(vertices: np.ndarray, faces: np.ndarray, resolution: int, band: float = BAND_VOXELS, workers: int | None = None) -> np.ndarray:
@@ -292,7 +294,11 @@ def unsigned_distance_grid(vertices: np.ndarray, faces: np.ndarray, resolution: 
     v, f = _check_mesh(vertices, faces)
     W = _workers() if workers is None else max(1, int(workers))
     fr = _Frames(v, f)
-    D2, _ = _udf_level(fr, fr.table(np.float64), int(resolution), band, W)
+    R = int(resolution)
+    exact_at = R  # the brute-force grid: the finest level of R, R/2, R/4, … within budget
+    while exact_at % 2 == 0 and exact_at > 16 and exact_at**3 * len(f) > _EXACT_BUDGET:
+        exact_at //= 2
+    D2, _ = _udf_level(fr, fr.table(np.float64), R, band, W, exact_at=exact_at)
     return np.sqrt(D2).astype(np.float32).reshape((int(resolution),) * 3)
 
 
@@ -323,9 +329,9 @@ def _triangle_groups(fr: "_Frames", sph: np.ndarray, size: int = 32) -> tuple[np
     return order, gstart, gsph
 
 
-def _udf_level(fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, stats: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+def _udf_level(fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, stats: dict | None = None, exact_at: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """(D2 (R³,) float64, T (R³,) int32) on the R-grid: exact band, start from the
-    R/2 grid (recursively) above _COARSE_START, closest-triangle sweeps to convergence."""
+    R/2 grid (recursively) above `exact_at` (exact there), closest-triangle sweeps."""
     from spodify import distance_kernels as K
 
     h = 1.0 / R
@@ -336,8 +342,8 @@ def _udf_level(fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, stat
 
         numba.set_num_threads(min(W, numba.config.NUMBA_NUM_THREADS))
     Tc = None
-    if R > _COARSE_START and R % 2 == 0:  # coarser grids only seed this one: a thin band does
-        _, Tc = _udf_level(fr, tab, R // 2, 1.0, W, stats)
+    if R > exact_at and R % 2 == 0:  # coarser grids only seed this one: a thin band does
+        _, Tc = _udf_level(fr, tab, R // 2, 1.0, W, stats, exact_at)
     lo = np.clip(np.ceil((fr.s.min(1) - r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
     hi = np.clip(np.floor((fr.s.max(1) + r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
     D2 = np.full(R**3, np.inf)
