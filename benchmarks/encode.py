@@ -4,7 +4,7 @@
     python benchmarks/encode.py --resolutions 64 128     # fewer sizes
     python benchmarks/encode.py --exact-max 128          # skip the slow exact path above 128
     python benchmarks/encode.py --svd                    # also: spectral basis fit, n=1000, m=34³
-    python benchmarks/encode.py --svd-only --svd-m 130   # m=130³ (needs ~9 GB of disk, ~15 GB RAM)
+    python benchmarks/encode.py --svd-only --svd-m 130   # m=130³ (writes a 8.8 GB matrix to the temp dir)
 
 Every measurement runs in a fresh subprocess, so its peak memory (ru_maxrss, in MB)
 is its own; "base" is that process' RSS after imports and loading the mesh, before the
@@ -198,19 +198,23 @@ def worker(spec: dict) -> dict:
                 X += 0.01 * rng.standard_normal((n, m), dtype=np.float32)
                 src = X
                 basis_out = None
-            else:  # a memory-mapped store-like matrix, like a coefficient store read by column blocks
+            else:  # on disk, read by column blocks like a coefficient store (nothing stays mapped)
                 path = Path(tmp) / "X.npy"
-                X = np.lib.format.open_memmap(path, mode="w+", dtype=np.float32, shape=(n, m))
-                for a in range(0, n, 50):
-                    X[a : a + 50] = rng.standard_normal((min(50, n - a), m), dtype=np.float32)
-                X.flush()
-                del X
-                Xr = np.load(path, mmap_mode="r")
-                src = Xr
+                with open(path, "wb") as fh:  # sequential writes: the data never counts as this process' RSS
+                    np.lib.format.write_array_header_1_0(fh, {"descr": "<f4", "fortran_order": False, "shape": (n, m)})
+                    for a in range(0, n, 25):
+                        fh.write(rng.standard_normal((min(25, n - a), m), dtype=np.float32).tobytes())
+
+                def src(a: int, b: int) -> np.ndarray:
+                    X = np.load(path, mmap_mode="r")
+                    out = np.array(X[:, a:b])
+                    del X  # unmapped: the pages read leave this process
+                    return out
+
                 basis_out = Path(tmp) / "basis.npy"
             base = current_rss_mb()
             t = time.perf_counter()
-            fit = fit_spectral_basis(src, max_rank=rank, basis_out=basis_out, progress=False)
+            fit = fit_spectral_basis(src, n=n, m=m, max_rank=rank, basis_out=basis_out, progress=False) if callable(src) else fit_spectral_basis(src, max_rank=rank, progress=False)
             times.append(time.perf_counter() - t)
             result["rank"] = int(fit.singular_values.shape[0])
             del fit, src

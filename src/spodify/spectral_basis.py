@@ -93,14 +93,47 @@ def basis_block(xb: np.ndarray, proj: np.ndarray) -> np.ndarray:
     return np.asarray(xb, dtype=np.float32).T @ proj
 
 
-def open_basis_memmap(basis_out: str | Path, m: int, rank: int) -> np.memmap:
-    """A new float32 (m, r) .npy memory map beside `basis_out` under a name of its own
-    (`.basis.npy.<pid>.<random>.tmp`, so concurrent builders of one artifact never share
-    it); `finish_basis` renames it into place. Its path is the map's `.filename`."""
+def _basis_tmp_path(basis_out: str | Path) -> Path:
+    """`.basis.npy.<pid>.<random>.tmp` beside `basis_out`: a name of its own per writer,
+    so concurrent builders of one artifact never share it."""
     basis_out = Path(basis_out)
     basis_out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = basis_out.with_name(f".{basis_out.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    return np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(m, rank))
+    return basis_out.with_name(f".{basis_out.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+
+
+def open_basis_memmap(basis_out: str | Path, m: int, rank: int) -> np.memmap:
+    """A new float32 (m, r) .npy memory map under a temporary name beside `basis_out`
+    (for writers that fill it out of order); `finish_basis` renames it into place. Its
+    path is the map's `.filename`."""
+    return np.lib.format.open_memmap(_basis_tmp_path(basis_out), mode="w+", dtype=np.float32, shape=(m, rank))
+
+
+class BasisFileWriter:
+    """V (m, r) float32 written to a new .npy file in row order, block after block, with
+    plain sequential writes: nothing is mapped, so a basis larger than RAM never counts
+    against this process' memory (at m = 130³, r = 512 it is 4.5 GB). `finish()` checks
+    every row arrived and renames it into place (`finish_basis`)."""
+
+    def __init__(self, basis_out: str | Path, m: int, rank: int) -> None:
+        self.basis_out, self.m, self.rank, self.rows = Path(basis_out), m, rank, 0
+        self.filename = _basis_tmp_path(basis_out)
+        self._fh = open(self.filename, "wb")
+        np.lib.format.write_array_header_1_0(self._fh, {"descr": "<f4", "fortran_order": False, "shape": (m, rank)})
+
+    def write(self, block: np.ndarray) -> None:
+        """The next rows of V, (k, r)."""
+        block = np.ascontiguousarray(block, dtype="<f4")
+        if block.ndim != 2 or block.shape[1] != self.rank:
+            raise ValueError(f"a basis block must be (k, {self.rank}), got {block.shape}")
+        self._fh.write(block.tobytes())
+        self.rows += block.shape[0]
+
+    def finish(self) -> np.ndarray:
+        self._fh.close()
+        if self.rows != self.m:
+            os.unlink(self.filename)
+            raise RuntimeError(f"basis incomplete: {self.rows} of {self.m} rows written")
+        return finish_basis(self.filename, self.basis_out)
 
 
 def finish_basis(tmp: str | Path, basis_out: str | Path) -> np.ndarray:
@@ -124,8 +157,8 @@ def fit_spectral_basis(
     `read_columns(start, stop)` returns X[:, start:stop] (any float dtype); an array X
     may be passed instead. Singular values below `rtol · σ_max` are dropped (the
     rank), and at most `max_rank` are kept. With `basis_out`, V is written to that
-    .npy file as a float32 memory map (so V need not fit in RAM); otherwise it is
-    returned in memory. Returns α (n × r, float64), σ (r,), V (m × r, float32).
+    .npy file in float32 with sequential writes (V need not fit in RAM, and none of it
+    stays resident) and returned as a read-only memory map; otherwise in memory. Returns α (n × r, float64), σ (r,), V (m × r, float32).
     The Gram route resolves singular values down to about 1e-8 · σ_max (the square
     root of float64's precision), hence the default `rtol`.
     The block functions (`gram_block`, `factor_gram`, `basis_block`) are the ones the
@@ -147,15 +180,22 @@ def fit_spectral_basis(
     sigma, U = factor_gram(gram, max_rank, rtol)
     rank = sigma.shape[0]
 
-    V = open_basis_memmap(basis_out, m, rank) if basis_out is not None else np.empty((m, rank), dtype=np.float32)
     proj = basis_projector(sigma, U)  # (n, r)
-    for a, b in tqdm(blocks, desc="SVD: basis", disable=not progress, unit="block"):
-        V[a:b] = basis_block(read_columns(a, b), proj)
-    if basis_out is not None:
-        V.flush()
-        tmp = V.filename
-        del V
-        V = finish_basis(tmp, basis_out)
+    writer = BasisFileWriter(basis_out, m, rank) if basis_out is not None else None
+    V = None if writer else np.empty((m, rank), dtype=np.float32)
+    try:
+        for a, b in tqdm(blocks, desc="SVD: basis", disable=not progress, unit="block"):
+            if writer:
+                writer.write(basis_block(read_columns(a, b), proj))
+            else:
+                V[a:b] = basis_block(read_columns(a, b), proj)
+    except BaseException:
+        if writer:
+            writer._fh.close()
+            os.unlink(writer.filename)
+        raise
+    if writer:
+        V = writer.finish()
     return SpectralBasis(features=U * sigma, singular_values=sigma, basis=V)
 
 

@@ -110,7 +110,11 @@ class CoefficientStore:
 
 
 class StoreMatrix:
-    """X (n × m) as a view over memory-mapped rows; read column blocks or row blocks."""
+    """X (n × m) as a view over the row files; read column blocks or row blocks.
+
+    Column blocks are read with positioned reads (os.pread), not through memory maps,
+    so streaming a store larger than RAM (1000 rows at R = 256 are 8.8 GB) never leaves
+    it resident in this process."""
 
     def __init__(self, store: CoefficientStore, keys: list[str]) -> None:
         if not keys:
@@ -118,10 +122,22 @@ class StoreMatrix:
         self.keys = keys
         self._rows = [store.load(k) for k in keys]
         self.shape = (len(keys), int(self._rows[0].shape[0]))
+        self._files = [(str(store.row_path(k)), int(r.offset), r.dtype) for k, r in zip(keys, self._rows)]
 
     def columns(self, start: int, stop: int) -> np.ndarray:
         """X[:, start:stop] as float32 (n, stop − start)."""
-        return np.stack([r[start:stop] for r in self._rows])
+        out = np.empty((len(self._files), stop - start), dtype=np.float32)
+        for i, (path, offset, dtype) in enumerate(self._files):
+            fd = os.open(path, os.O_RDONLY)
+            try:
+                size = (stop - start) * dtype.itemsize
+                buf = os.pread(fd, size, offset + start * dtype.itemsize)
+            finally:
+                os.close(fd)
+            if len(buf) != size:
+                raise ValueError(f"{path}: truncated coefficient row ({len(buf)} of {size} bytes at column {start})")
+            out[i] = np.frombuffer(buf, dtype=dtype)
+        return out
 
     def rows(self, start: int, stop: int) -> np.ndarray:
         return np.stack([np.asarray(r) for r in self._rows[start:stop]])
