@@ -2,7 +2,7 @@
 # A CPU-sized schedule for the ablation tables (docs/results.md), combined with an ablation:
 #   python train.py -m '+experiment=[ablation_d,cpu_schedule]' hydra.sweep.dir=outputs/results/ablation_d
 # Same data and encoder as the ablation it is combined with (artifacts are shared), the small
-# denoiser, 20k instead of 100k steps, one torch thread and one encoding process (the machine
+# denoiser, 12k instead of 100k steps, one torch thread and one encoding process (the machine
 # is shared), no preview renders. Measured on our 2-core VM at light load, d = 512, one thread:
 # mlp_small 157-170 it/s, the default mlp (4.07M parameters) 36.6 it/s; at equal wall time
 # (7000 vs 1500 steps, ~45 s) mlp_small reached a lower validation loss (0.747 vs 0.759).
@@ -12,9 +12,9 @@ num_threads: 1
 encoder:
   workers: 1
 trainer:
-  max_steps: 20000
-  val_check_interval: 5000
+  max_steps: 12000
+  val_check_interval: 4000
   enable_progress_bar: false
-checkpoint_every_n_steps: 20000
+checkpoint_every_n_steps: 12000
 monitor:
   preview_every_n_steps: 0
