@@ -57,8 +57,9 @@ class SpectralDecoder:
         self.settings = artifact.meta["row_settings"]
         self.coeff_shape = artifact.coeff_shape
         self.device = torch.device(device)
-        V = np.require(artifact.basis(artifact.check_d(d)), dtype=np.float32, requirements=["C", "W"])  # a writable copy
-        self.Vt = torch.from_numpy(V).to(self.device).T.contiguous()  # (d, m)
+        V = artifact.basis(artifact.check_d(d))  # (m, d), memory-mapped
+        # one copy, straight into the (d, m) layout (at R = 256, d = 512 that is 4.3 GB)
+        self.Vt = torch.from_numpy(np.ascontiguousarray(np.asarray(V, dtype=np.float32).T)).to(self.device)
         self.level = surface_level(self.settings["limiter"])
 
     @torch.no_grad()

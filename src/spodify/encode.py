@@ -371,7 +371,7 @@ def _as_dict(cfg) -> dict:
         from omegaconf import OmegaConf
 
         if OmegaConf.is_config(cfg):
-            return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
+            return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)  # type: ignore[return-value]
     except ImportError:
         pass
     return asdict(cfg)

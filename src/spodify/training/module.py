@@ -84,7 +84,7 @@ class SpoDifyModule(pl.LightningModule):
 
     def __init__(self, cfg: DictConfig | dict) -> None:
         super().__init__()
-        container = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else copy.deepcopy(cfg)
+        container = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True) if isinstance(cfg, DictConfig) else copy.deepcopy(cfg)
         self.save_hyperparameters({"cfg": container})
         self.cfg = OmegaConf.create(container)
         c = self.cfg
@@ -251,7 +251,7 @@ class SpoDifyModule(pl.LightningModule):
             alpha_min=self.normalizer.alpha_min.tolist(),
             alpha_max=self.normalizer.alpha_max.tolist(),
             num_parameters=self.num_parameters,
-            config=OmegaConf.to_container(self.cfg, resolve=True),
+            config=OmegaConf.to_container(self.cfg, resolve=True, enum_to_str=True),
             format_version=1,
         )
 
