@@ -141,3 +141,49 @@ def test_non_finite_rows_are_named():
     X[2, 3] = np.nan
     with pytest.raises(ValueError, match=r"rows \[2\]"):
         fit_spectral_basis(X, progress=False)
+
+
+def test_basis_file_equals_in_memory_basis_and_partial_files_never_land(tmp_path):
+    from spodify.spectral_basis import BasisFileWriter
+
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(12, 500)).astype(np.float32)
+    mem = fit_spectral_basis(X, block_columns=64, progress=False)
+    disk = fit_spectral_basis(lambda a, b: X[:, a:b], n=12, m=500, basis_out=tmp_path / "basis.npy", block_columns=64, progress=False)
+    np.testing.assert_array_equal(np.asarray(disk.basis), mem.basis)  # same blocks, same float32 products
+    assert not list(tmp_path.glob(".basis.npy.*"))  # the temporary was renamed, nothing left over
+    w = BasisFileWriter(tmp_path / "other.npy", m=10, rank=3)
+    w.write(np.zeros((4, 3)))
+    with pytest.raises(ValueError, match=r"\(k, 3\)"):
+        w.write(np.zeros((2, 2)))
+    with pytest.raises(RuntimeError, match="4 of 10 rows"):
+        w.finish()
+    assert not (tmp_path / "other.npy").exists() and not list(tmp_path.glob(".other.npy.*"))
+
+    def failing(a, b):
+        if a >= 128:
+            raise OSError("disk gone")
+        return X[:, a:b]
+
+    with pytest.raises(OSError, match="disk gone"):
+        fit_spectral_basis(failing, n=12, m=500, basis_out=tmp_path / "third.npy", block_columns=64, progress=False)
+    assert not list(tmp_path.glob("*third*")) and not list(tmp_path.glob(".third*"))
+
+
+def test_store_columns_read_the_rows_and_name_a_truncated_file(artifact):
+    art, data, enc, cache = artifact
+    X = _X(art, enc, cache)
+    rows = np.stack([np.load(p) for p, _, _ in X._files])
+    np.testing.assert_array_equal(X.columns(100, 1234), rows[:, 100:1234])
+    np.testing.assert_array_equal(X.columns(0, X.shape[1]), rows)
+    path = X._files[0][0]
+    import shutil
+
+    shutil.copy(path, path + ".bak")
+    try:
+        with open(path, "r+b") as fh:
+            fh.truncate(X._files[0][1] + 400)  # header + 100 floats
+        with pytest.raises(ValueError, match="truncated coefficient row"):
+            X.columns(50, 300)
+    finally:
+        shutil.move(path + ".bak", path)
