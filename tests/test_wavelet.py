@@ -20,6 +20,22 @@ def test_dwt_lowpass_matches_pywavelets(wavelet):
     np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("mode", ["symmetric", "reflect", "zero", "constant", "periodization"])
+@pytest.mark.parametrize("wavelet", ["coif1", "db3", "haar"])
+def test_lowpass_axis_matches_pywavelets_for_every_mode_and_odd_sizes(mode, wavelet):
+    from spodify.wavelet import lowpass_axis
+
+    x = np.random.default_rng(1).normal(size=(13, 8, 21))
+    for axis in range(3):
+        ref = pywt.dwt(x, wavelet, mode=mode, axis=axis)[0]
+        ours = lowpass_axis(x, wavelet, axis, mode)
+        assert ours.shape == ref.shape
+        np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-12)
+    f32 = dwt_lowpass(x.astype(np.float32), wavelet, mode)
+    assert f32.dtype == np.float32
+    np.testing.assert_allclose(f32, pywt.dwtn(x, wavelet, mode=mode)["aaa"], rtol=0, atol=1e-5)
+
+
 def test_idwt_lowpass_matches_pywavelets_with_zero_details():
     x = np.random.default_rng(1).normal(size=(32, 32, 32))
     full = pywt.dwtn(x, "coif1", mode="symmetric")

@@ -17,15 +17,48 @@ def lowpass_shape(resolution: int, wavelet: str = "coif1", mode: str = "symmetri
     return (c, c, c)
 
 
+# PyWavelets boundary modes that are numpy.pad modes (the extension of x before filtering)
+_NUMPY_PAD = {"symmetric": "symmetric", "reflect": "reflect", "zero": "constant", "constant": "edge"}
+
+
+def lowpass_axis(x: np.ndarray, wavelet: str | pywt.Wavelet, axis: int, mode: str = "symmetric") -> np.ndarray:
+    """pywt.dwt(x, wavelet, mode, axis)[0] — the approximation only — in numpy:
+    c = ⌊(N + L − 1)/2⌋ outputs a_n = Σ_k h_k x̃[2n + L − k], x̃ the input extended by
+    L − 1 samples per side, as L strided multiply-adds (no detail band, no copies per
+    output sample). Same dtype as x; other modes go through PyWavelets."""
+    w = wavelet if isinstance(wavelet, pywt.Wavelet) else pywt.Wavelet(wavelet)
+    if mode not in _NUMPY_PAD:
+        return pywt.dwt(x, w, mode=mode, axis=axis)[0]
+    h = np.asarray(w.dec_lo, dtype=x.dtype if x.dtype.kind == "f" else np.float64)
+    L, N = len(h), x.shape[axis]
+    c = pywt.dwt_coeff_len(N, L, mode)
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (L - 1, L - 1)
+    xe = np.pad(x, pad, mode=_NUMPY_PAD[mode])
+    out = None
+    for k in range(L):
+        sl = [slice(None)] * x.ndim
+        sl[axis] = slice(L - k, L - k + 2 * c - 1, 2)
+        term = xe[tuple(sl)] * h[k]
+        if out is None:
+            out = term
+        else:
+            out += term
+    return out
+
+
 def dwt_lowpass(grid: np.ndarray, wavelet: str = "coif1", mode: str = "symmetric") -> np.ndarray:
     """The 'aaa' block of the one-level 3D DWT of `grid` (R, R, R) → (c, c, c).
 
-    Computed axis by axis keeping only the approximation, which equals
-    pywt.dwtn(grid)['aaa'] at a fraction of the cost.
+    Computed axis by axis keeping only the approximation (`lowpass_axis`), which
+    equals pywt.dwtn(grid)['aaa'] to float rounding at a fraction of the cost
+    (256³ float32: 3× faster than axis-wise pywt.dwt; docs/performance.md).
     """
-    out = np.asarray(grid)
+    grid = np.asarray(grid)
+    w = pywt.Wavelet(wavelet)
+    out = grid
     for axis in range(3):
-        out = pywt.dwt(out, wavelet, mode=mode, axis=axis)[0]
+        out = lowpass_axis(out, w, axis, mode)
     return out.astype(grid.dtype, copy=False)
 
 
