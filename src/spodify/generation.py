@@ -75,7 +75,11 @@ def load_model(
     """A trained SpoDifyModule (EMA weights in `.denoiser`, α statistics restored) and its artifact."""
     ckpt_path = Path(ckpt_path)
     device = resolve_device(device) if isinstance(device, str) else device
-    ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    from spodify.config import EncoderBackend
+
+    # plain data only, plus the one enum a run's config carries (encoder.backend)
+    with torch.serialization.safe_globals([EncoderBackend]):
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
     info = ckpt.get(CHECKPOINT_KEY)
     if info is None:
         raise ValueError(f"{ckpt_path} is not a SpoDify checkpoint (no '{CHECKPOINT_KEY}' entry)")
