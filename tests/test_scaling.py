@@ -18,8 +18,9 @@ import cloudpickle  # noqa: E402  (a dependency of distributed)
 from spodify.config import DataConfig, EncoderConfig  # noqa: E402
 from spodify.data.sources import ShapeSource, procedural_sources  # noqa: E402
 from spodify.distributed import LazyClient, fit_spectral_basis_dask  # noqa: E402
-from spodify.encode import encode_sources, prepare_artifact, store_for  # noqa: E402
+from spodify.encode import encode_mesh, encode_sources, prepare_artifact, store_for  # noqa: E402
 from spodify.spectral_basis import SpectralArtifact, fit_spectral_basis  # noqa: E402
+from spodify.store import CoefficientStore  # noqa: E402
 
 R = 16
 N = 6
@@ -40,6 +41,26 @@ class CrashOnceSource(ShapeSource):
             Path(self.flag).write_text("crashed once")
             os._exit(17)
         return super().load()
+
+
+@dataclass(frozen=True)
+class WriteThenCrashSource(ShapeSource):
+    """The first load writes this shape's row into the store itself, then kills the worker:
+    a worker that dies after the atomic write but before telling the scheduler."""
+
+    flag: str = ""
+    store_root: str = ""
+
+    def load(self):
+        mesh = super().load()
+        if not os.path.exists(self.flag):
+            Path(self.flag).write_text("wrote, then crashed")
+            settings = json.loads((Path(self.store_root) / "settings.json").read_text())
+            store = CoefficientStore(self.store_root, settings)
+            row, transform = encode_mesh(mesh, settings)
+            store.write(store.key(self.fingerprint()), row, {"id": self.id, "source": self.label, "transform": transform.to_dict()})
+            os._exit(17)
+        return mesh
 
 
 def _row_files(store) -> list[Path]:
@@ -165,3 +186,22 @@ def test_killed_worker_beyond_retries_is_reported_and_a_rerun_completes(client, 
     _assert_same_rows(store, rerun, ref_rows)
     infos = [json.loads(p.with_suffix(".json").read_text()) for p in _row_files(store)]
     assert sorted(i["id"] for i in infos) == sorted(s.id for s in sources)
+
+
+def test_worker_lost_after_writing_its_row_counts_as_encoded(client, reference, tmp_path):
+    """KilledWorker for a task whose row is in the store: the store is the record, not the scheduler."""
+    sources, _, ref_rows, _ = reference
+    store = store_for(EncoderConfig(resolution=R), tmp_path)
+    s = sources[1]
+    victim = WriteThenCrashSource(id=s.id, family=s.family, index=s.index, seed=s.seed, flag=str(tmp_path / "crashed"),
+                                  store_root=str(store.root))
+    old = client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures)
+    client.run_on_scheduler(lambda dask_scheduler: setattr(dask_scheduler, "allowed_failures", 0))
+    try:
+        report = encode_sources([victim], store, client=client, progress=False)
+    finally:
+        client.run_on_scheduler(lambda dask_scheduler: setattr(dask_scheduler, "allowed_failures", old))
+    assert (tmp_path / "crashed").exists()
+    assert report.computed == 1 and not report.failures and list(report.keys) == [s.id]
+    np.testing.assert_allclose(store.load(report.keys[s.id]), ref_rows[report.keys[s.id]], rtol=0, atol=1e-6)
+    client.wait_for_workers(2, timeout=60)
