@@ -46,7 +46,7 @@ def test_two_folders_same_family_vs_other_family(folders, tmp_path):
 
 def test_sweep_table_has_overrides_as_columns(tmp_path):
     sweep = tmp_path / "multirun"
-    for i, (d, lam) in enumerate([(256, 0.0), (512, 0.3)]):
+    for i, (d, lam) in enumerate([(256, 0.0), (512, 0.3), (1000, 0.3)]):
         run = sweep / f"d={d},loss.lambda={lam}"
         (run / ".hydra").mkdir(parents=True)
         (run / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"d={d}", f"loss.lambda={lam}"]))
@@ -54,7 +54,8 @@ def test_sweep_table_has_overrides_as_columns(tmp_path):
         (run / "eval").mkdir()
         (run / "eval" / "metrics.json").write_text(json.dumps({"mmd_cd": 1.0 + i, "cov_cd": 50.0, "nna_cd": 60.0, "jsd": 0.1}))
     rows = evaluate_sweep(_cfg(sweep_dir=str(sweep)), evaluate_run=None)
-    assert [r["d"] for r in rows] == ["256", "512"] and [r["loss.lambda"] for r in rows] == ["0.0", "0.3"]
+    # numeric order, although "d=1000,…" sorts first by name
+    assert [r["d"] for r in rows] == ["256", "512", "1000"] and [r["loss.lambda"] for r in rows] == ["0.0", "0.3", "0.3"]
     md = (sweep / "sweep_metrics.md").read_text()
     assert md.splitlines()[0].startswith("| d | loss.lambda |") and "| 512 | 0.3 | 2 |" in md
     assert (sweep / "sweep_metrics.csv").read_text().splitlines()[0].startswith("d,loss.lambda,mmd_cd")

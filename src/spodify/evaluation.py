@@ -240,6 +240,14 @@ def _print(out: Path) -> None:
     print(f"[evaluate] wrote {out}/metrics.json, metrics.csv, metrics.md")
 
 
+def _sort_value(v: Any) -> tuple:
+    """Override values in their natural order: numbers by value, before any text."""
+    try:
+        return (0, float(v), "")
+    except (TypeError, ValueError):
+        return (1, 0.0, "" if v is None else str(v))
+
+
 def evaluate_sweep(cfg: EvaluateConfig, evaluate_run) -> list[dict]:
     """sweep_dir=<hydra multirun dir>: one row per run with its overrides as columns."""
     sweep = Path(cfg.sweep_dir)
@@ -253,6 +261,7 @@ def evaluate_sweep(cfg: EvaluateConfig, evaluate_run) -> list[dict]:
         ov = run_overrides(run)
         keys += [k for k in ov if k not in keys]
         rows.append({**ov, **metrics, "run": run.name})
+    rows.sort(key=lambda r: tuple(_sort_value(r.get(k)) for k in keys))  # d = 256, 512, 786, 1000, not by name
     cols = [c for c in (*METRIC_COLUMNS, "novelty_median", "single_component", "watertight", "it_per_s", "inference_s_per_object") if any(c in r for r in rows)]
     text = write_table(rows, sweep / "sweep_metrics", cols, keys=keys)
     atomic_write_json(sweep / "sweep_metrics.json", rows)
