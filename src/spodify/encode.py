@@ -49,7 +49,7 @@ from spodify.wavelet import dwt_lowpass, lowpass_shape
 log = logging.getLogger(__name__)
 
 # Bump when the encoder's numerics change: old store rows are then never reused.
-ENCODER_VERSION = 2  # 2: no NaN rows from sliver triangles
+ENCODER_VERSION = 3  # 2: no NaN rows from sliver triangles; 3: compiled SDF far field (numba), numpy DWT
 ROW_SETTINGS = ("resolution", "pad", "limiter", "tanh_scale", "clip_value", "wavelet", "wavelet_mode")
 
 
