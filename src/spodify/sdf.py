@@ -319,17 +319,14 @@ def _triangle_groups(fr: "_Frames", sph: np.ndarray, size: int = 32) -> tuple[np
     order = np.argsort(code, kind="stable").astype(np.int64)
     gstart = np.arange(0, len(order) + size, size).clip(max=len(order))
     gstart = np.unique(gstart).astype(np.int64)
-    G = len(gstart) - 1
-    gsph = np.empty((G, 4))
-    for g in range(G):
-        members = order[gstart[g] : gstart[g + 1]]
-        c = sph[members, :3].mean(0)
-        gsph[g, :3] = c
-        gsph[g, 3] = (np.linalg.norm(sph[members, :3] - c, axis=1) + sph[members, 3]).max() * (1 + 1e-9) + 1e-12
-    return order, gstart, gsph
+    S, counts = sph[order], np.diff(gstart)
+    centre = np.add.reduceat(S[:, :3], gstart[:-1], axis=0) / counts[:, None]
+    reach = np.linalg.norm(S[:, :3] - np.repeat(centre, counts, axis=0), axis=1) + S[:, 3]
+    radius = np.maximum.reduceat(reach, gstart[:-1]) * (1 + 1e-9) + 1e-12
+    return order, gstart, np.concatenate([centre, radius[:, None]], 1)
 
 
-def _udf_level(fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, stats: dict | None = None, exact_at: int = 16) -> tuple[np.ndarray, np.ndarray]:
+def _udf_level(fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, exact_at: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """(D2 (R³,) float64, T (R³,) int32) on the R-grid: exact band, start from the
     R/2 grid (recursively) above `exact_at` (exact there), closest-triangle sweeps."""
     from spodify import distance_kernels as K
@@ -343,7 +340,7 @@ def _udf_level(fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, stat
         numba.set_num_threads(min(W, numba.config.NUMBA_NUM_THREADS))
     Tc = None
     if R > exact_at and R % 2 == 0:  # coarser grids only seed this one: a thin band does
-        _, Tc = _udf_level(fr, tab, R // 2, 1.0, W, stats, exact_at)
+        _, Tc = _udf_level(fr, tab, R // 2, 1.0, W, exact_at)
     lo = np.clip(np.ceil((fr.s.min(1) - r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
     hi = np.clip(np.floor((fr.s.max(1) + r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
     D2 = np.full(R**3, np.inf)
@@ -383,8 +380,6 @@ def _udf_level(fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, stat
                 P += 1
                 changed += sweep(tab, sph, D2, T, fixed, stamp, bstamp, P, last.get((axis, forward), -1), _PROPAGATE_TOL * h, R, axis, forward)
                 last[(axis, forward)] = P
-        if stats is not None:
-            stats.setdefault(R, []).append(changed)
         if changed == 0:
             break
     if coarsest:  # exact everywhere (brute force, pruned by the propagated upper bounds)
