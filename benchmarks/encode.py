@@ -1,4 +1,4 @@
-"""Encoder speed per mesh: SDF (ours fast, ours exact = pcu, pysdf), DWT low-pass, store write.
+"""Encoder speed per mesh: SDF (ours fast, ours exact = pcu, pysdf), DWT low-pass (ours, PyWavelets), store write.
 
     python benchmarks/encode.py                          # R = 64, 128, 256 × fandisk_large, chair
     python benchmarks/encode.py --resolutions 64 128     # fewer sizes
@@ -176,6 +176,17 @@ def worker(spec: dict) -> dict:
             t = time.perf_counter()
             coeffs = dwt_lowpass(grid)
             times.append(time.perf_counter() - t)
+        import pywt
+
+        ptimes = []
+        for _ in range(spec["repeats"]):  # the baseline: PyWavelets' dwt axis by axis, approximation kept
+            t = time.perf_counter()
+            ref = grid
+            for axis in range(3):
+                ref = pywt.dwt(ref, "coif1", mode="symmetric", axis=axis)[0]
+            ptimes.append(time.perf_counter() - t)
+        result["pywt_seconds"] = min(ptimes)
+        result["pywt_max_diff"] = float(np.abs(ref - coeffs).max())
         wtimes = []
         with tempfile.TemporaryDirectory() as tmp:
             store = CoefficientStore(tmp, {"resolution": R, "wavelet": "coif1", "limiter": "tanh"})
@@ -361,8 +372,8 @@ def main() -> None:
 
         print()
         print("| mesh | faces | R | SDF fast s | SDF exact (pcu) s | pysdf s | pysdf / fast | fast peak MB (base) | exact peak MB | pysdf peak MB "
-              "| max err band | max err elsewhere (voxels) | signs ≠ exact | DWT s | store write s |")
-        print("|" + "---|" * 15)
+              "| max err band | max err elsewhere (voxels) | signs ≠ exact | DWT s | DWT pywt s | store write s |")
+        print("|" + "---|" * 16)
         for r in rows:
             sec = lambda k: r.get(k, {}).get("seconds")  # noqa: E731
             peak = lambda k: r.get(k, {}).get("rss_peak_mb")  # noqa: E731
@@ -373,7 +384,7 @@ def main() -> None:
                 f"| {r['mesh']} | {r['faces']} | {r['R']} | {fmt(sec('fast'))} | {fmt(sec('exact'), '{:.2f}')} | {fmt(sec('pysdf'), '{:.2f}')} "
                 f"| {fmt(ratio, '{:.1f}×')} | {fastmem} | {fmt(peak('exact'), '{:.0f}')} | {fmt(peak('pysdf'), '{:.0f}')} "
                 f"| {fmt(acc.get('band_max'), '{:.1e}')} | {fmt(acc.get('far_max_vox'), '{:.3f}')} | {fmt(acc.get('sign_diff'), '{}')} "
-                f"| {fmt(sec('dwt'), '{:.3f}')} | {fmt(r.get('dwt', {}).get('store_seconds'), '{:.4f}')} |"
+                f"| {fmt(sec('dwt'), '{:.3f}')} | {fmt(r.get('dwt', {}).get('pywt_seconds'), '{:.3f}')} | {fmt(r.get('dwt', {}).get('store_seconds'), '{:.4f}')} |"
             )
         errs = [(r["mesh"], r["R"], k, r[k]["error"]) for r in rows for k in ("fast", "exact", "pysdf", "dwt") if k in r and "error" in r[k]]
         for e in errs:

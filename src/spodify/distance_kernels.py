@@ -5,7 +5,7 @@ Arrays are flat C-order grids of R³ cells, cell centres x_i = (i + ½)/R − ½
 (−1 where unknown). `tab` is the (F, 34) float64 triangle table of `sdf._Frames`:
 s0, s1, s2, n, m0, m1, m2, e0, e1, e2 (3 each), L (3), good.
 
-Two kernels, each with a serial twin (`*_serial`) for processes that must not start
+Four kernels, each with a serial twin (`*_serial`) for processes that must not start
 a thread pool (forked encoder workers):
 
 * `band`: every triangle visits the cells of its bounding box grown by r, restricted
@@ -18,6 +18,10 @@ a thread pool (forked encoder workers):
   bound of the true distance that is attained by some triangle). Lines along the axis
   are independent, so threads take different lines. Cells marked `fixed` (the exact
   band) are never changed.
+* `from_coarse`: every free cell tries the closest triangle of its parent cell on the
+  grid of half the size (the start of each pyramid level).
+* `exact_grid`: exact distances of every free cell by brute force over groups of
+  spatially sorted triangles, pruned by bounding spheres (the coarsest level).
 """
 
 from __future__ import annotations

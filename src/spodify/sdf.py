@@ -298,7 +298,7 @@ def unsigned_distance_grid(vertices: np.ndarray, faces: np.ndarray, resolution: 
     exact_at = R  # the brute-force grid: the finest level of R, R/2, R/4, … within budget
     while exact_at % 2 == 0 and exact_at > 16 and exact_at**3 * len(f) > _EXACT_BUDGET:
         exact_at //= 2
-    D2, _ = _udf_level(fr, fr.table(np.float64), R, band, W, exact_at=exact_at)
+    D2, _ = _udf_level(fr, fr.table(np.float64), _spheres(fr), R, band, W, exact_at=exact_at)
     return np.sqrt(D2).astype(np.float32).reshape((int(resolution),) * 3)
 
 
@@ -326,7 +326,7 @@ def _triangle_groups(fr: "_Frames", sph: np.ndarray, size: int = 32) -> tuple[np
     return order, gstart, np.concatenate([centre, radius[:, None]], 1)
 
 
-def _udf_level(fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, exact_at: int = 16) -> tuple[np.ndarray, np.ndarray]:
+def _udf_level(fr: "_Frames", tab: np.ndarray, sph: np.ndarray, R: int, band: float, W: int, exact_at: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """(D2 (R³,) float64, T (R³,) int32) on the R-grid: exact band, start from the
     R/2 grid (recursively) above `exact_at` (exact there), closest-triangle sweeps."""
     from spodify import distance_kernels as K
@@ -340,7 +340,7 @@ def _udf_level(fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, exac
         numba.set_num_threads(min(W, numba.config.NUMBA_NUM_THREADS))
     Tc = None
     if R > exact_at and R % 2 == 0:  # coarser grids only seed this one: a thin band does
-        _, Tc = _udf_level(fr, tab, R // 2, 1.0, W, exact_at)
+        _, Tc = _udf_level(fr, tab, sph, R // 2, 1.0, W, exact_at)
     lo = np.clip(np.ceil((fr.s.min(1) - r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
     hi = np.clip(np.floor((fr.s.max(1) + r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
     D2 = np.full(R**3, np.inf)
@@ -367,7 +367,6 @@ def _udf_level(fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, exac
         np.minimum.at(D2, ci, d2)
         win = D2[ci] == d2
         T[ci[win]] = tri[win].astype(np.int32)
-    sph = _spheres(fr)
     stamp = np.zeros(R**3, np.int32)
     bstamp = np.zeros(-(-R // K._B) ** 3, np.int32)
     sweep = K.sweep if parallel else K.sweep_serial

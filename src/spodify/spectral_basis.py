@@ -128,10 +128,16 @@ class BasisFileWriter:
         self._fh.write(block.tobytes())
         self.rows += block.shape[0]
 
+    def abort(self) -> None:
+        """Close and delete the temporary file (nothing lands at `basis_out`)."""
+        self._fh.close()
+        if os.path.exists(self.filename):
+            os.unlink(self.filename)
+
     def finish(self) -> np.ndarray:
         self._fh.close()
         if self.rows != self.m:
-            os.unlink(self.filename)
+            self.abort()
             raise RuntimeError(f"basis incomplete: {self.rows} of {self.m} rows written")
         return finish_basis(self.filename, self.basis_out)
 
@@ -191,8 +197,7 @@ def fit_spectral_basis(
                 V[a:b] = basis_block(read_columns(a, b), proj)
     except BaseException:
         if writer:
-            writer._fh.close()
-            os.unlink(writer.filename)
+            writer.abort()
         raise
     if writer:
         V = writer.finish()
