@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from spodify.data.procedural import (
     CHAIR_BASES,
     FAMILIES,
     PROCEDURAL_VERSION,
+    ProceduralError,
     generate_shape,
     shape_params,
 )
@@ -130,3 +132,64 @@ def test_unknown_family_raises(bad: str) -> None:
 def test_negative_index_raises() -> None:
     with pytest.raises(ValueError):
         shape_params("chairs", -1)
+
+
+# The embedded data sets as `data=chairs` / `data=airplanes` generate them (num_shapes in conf/data/).
+EMBEDDED_COUNTS = {"chairs": 1000, "airplanes": 300}
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_embedded_data_set_builds_completely(family: str) -> None:
+    """Every shape of the embedded data set builds (all variants included): a manifold3d
+    release that changes its API (4.0 renamed circular_segments) fails here, not in a run
+    that silently drops shapes."""
+    n = EMBEDDED_COUNTS[family]
+    variants: set[str] = set()
+    for i in range(n):
+        m = generate_shape(family, i)  # raises ProceduralError naming family, index and cause
+        assert len(m.faces) > 0 and m.volume > 0, (family, i)
+        variants.add(shape_params(family, i)["variant"])
+    expected = 12 if family == "chairs" else len(AIRPLANE_TAILS) * len(AIRPLANE_ENGINES)
+    assert len(variants) == expected
+
+
+def test_generation_failure_names_family_index_and_cause(monkeypatch: pytest.MonkeyPatch) -> None:
+    import pickle
+
+    from spodify.data import procedural
+
+    def broken(p):
+        raise TypeError("cylinder(): incompatible function arguments")
+
+    monkeypatch.setattr(procedural, "_chair", broken)
+    with pytest.raises(ProceduralError, match=r"chairs\[5\] \(seed 2\).*TypeError: cylinder\(\)") as info:
+        generate_shape("chairs", 5, seed=2)
+    err = info.value
+    assert (err.family, err.index, err.seed) == ("chairs", 5, 2)
+    again = pickle.loads(pickle.dumps(err))  # crosses worker processes intact
+    assert str(again) == str(err) and again.index == 5
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_encoder_stops_on_a_generator_bug(monkeypatch: pytest.MonkeyPatch, tmp_path, workers: int) -> None:
+    """A shape our generator cannot build stops the encoder (in-process and from worker
+    processes); it is never recorded as a failed mesh and skipped."""
+    from spodify.data import procedural
+    from spodify.data.sources import ShapeSource
+    from spodify.encode import encode_sources, encoder_settings
+    from spodify.config import EncoderConfig
+    from spodify.store import CoefficientStore
+
+    real = procedural._chair
+
+    def broken_for_three(p):
+        if p["seat_width"] == shape_params("chairs", 3)["seat_width"]:
+            raise TypeError("simulated API break")
+        return real(p)
+
+    monkeypatch.setattr(procedural, "_chair", broken_for_three)
+    store = CoefficientStore(tmp_path, encoder_settings(EncoderConfig(resolution=16)))
+    sources = [ShapeSource(id=f"chairs_{i:05d}", family="chairs", index=i) for i in range(5)]
+    with pytest.raises(ProceduralError, match=r"chairs\[3\].*simulated API break"):
+        encode_sources(sources, store, workers=workers, progress=False)
+    assert not list(Path(tmp_path).rglob("*failure*")), "a generator bug must not be cached as a mesh failure"

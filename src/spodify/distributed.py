@@ -28,6 +28,7 @@ from typing import Callable, Iterator, Optional, Sequence
 import numpy as np
 from tqdm.auto import tqdm
 
+from spodify.data.procedural import ProceduralError
 from spodify.spectral_basis import (
     SpectralBasis,
     basis_block,
@@ -162,6 +163,8 @@ def encode_on_dask(
         src, key = futures.pop(fut)
         try:
             result = fut.result()
+        except ProceduralError:  # our generator's bug, not a lost worker: stop the run
+            raise
         except Exception as exc:  # noqa: BLE001 — a lost worker must not stop the other meshes
             if store.has(key):  # the row was written, then the worker died before reporting: the store decides
                 result = (src.id, key, None, 0.0)

@@ -31,6 +31,7 @@ import trimesh
 from tqdm.auto import tqdm
 
 from spodify.data.meshio import MeshError
+from spodify.data.procedural import ProceduralError
 from spodify.data.sources import ShapeSource, list_sources
 from spodify.limiter import apply_limiter
 from spodify.normalize import NormalizationTransform, normalization_transform
@@ -89,6 +90,8 @@ def _encode_task(source: ShapeSource, store_root: str, settings: dict) -> tuple[
     except MeshError as exc:
         store.write_failure(key, {"id": source.id, "source": source.label, "reason": exc.reason})
         return source.id, key, exc.reason, time.perf_counter() - t0
+    except ProceduralError:  # our generator's bug, not a bad mesh: stop the run, record nothing
+        raise
     except Exception as exc:  # never let one mesh stop the run
         reason = f"{type(exc).__name__}: {exc}"
         store.write_failure(key, {"id": source.id, "source": source.label, "reason": reason})
@@ -143,7 +146,9 @@ def encode_sources(
         if store.has(key):
             report.keys[src.id] = key
             report.reused += 1
-        elif not retry_failures and (rec := store.failure(key)) is not None:
+        elif not retry_failures and src.path is not None and (rec := store.failure(key)) is not None:
+            # files only: an embedded shape is cheap to retry, and a failure recorded by an
+            # older spodify or manifold3d must not hide it forever
             report.failures.append(rec)
         else:
             todo.append((src, key))

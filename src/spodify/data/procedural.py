@@ -32,6 +32,7 @@ __all__ = [
     "AIRPLANE_ENGINES",
     "shape_params",
     "generate_shape",
+    "ProceduralError",
 ]
 
 FAMILIES: tuple[str, ...] = ("chairs", "airplanes")
@@ -46,6 +47,33 @@ AIRPLANE_ENGINES: tuple[int, ...] = (0, 2, 4)
 
 _Mf = manifold3d.Manifold
 _SEG = 24  # circular segments of round parts
+
+
+def _segments_keyword() -> str:
+    """Name of the circle-resolution argument of ``cylinder``/``revolve``.
+
+    manifold3d 4 renamed ``circular_segments=`` (2.x, 3.x) to ``quality=``, which
+    still takes the segment count as an int. Detected once by calling the new
+    form; both produce the same vertices for the same count.
+    """
+    try:
+        _Mf.cylinder(1.0, 1.0, quality=3)
+    except TypeError:
+        return "circular_segments"
+    return "quality"
+
+
+_SEG_KW = _segments_keyword()
+
+
+def _cylinder(height: float, radius_low: float, radius_high: float = -1.0, segments: int = _SEG) -> _Mf:
+    """``Manifold.cylinder`` along +z from z = 0, on manifold3d 3.x and 4.x alike."""
+    return _Mf.cylinder(height, radius_low, radius_high, **{_SEG_KW: segments})
+
+
+def _revolve(section: manifold3d.CrossSection, segments: int) -> _Mf:
+    """``Manifold.revolve`` around +z, on manifold3d 3.x and 4.x alike."""
+    return _Mf.revolve(section, **{_SEG_KW: segments})
 
 
 # --------------------------------------------------------------------------- #
@@ -179,7 +207,7 @@ _Z_TO_X = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 
 def _cyl_y(radius: float, y0: float, y1: float, x: float = 0.0, z: float = 0.0) -> _Mf:
     """Vertical cylinder from height ``y0`` to ``y1`` at (x, z)."""
-    c = _Mf.cylinder(y1 - y0, radius, circular_segments=_SEG)
+    c = _cylinder(y1 - y0, radius)
     return _affine(c, _Z_TO_Y, (x, y0, z))
 
 
@@ -194,7 +222,7 @@ def _rod(p0: np.ndarray, p1: np.ndarray, radius: float) -> _Mf:
     u /= np.linalg.norm(u)
     v = np.cross(w, u)
     rot = np.column_stack([u, v, w])
-    return _affine(_Mf.cylinder(length, radius, circular_segments=16), rot, p0)
+    return _affine(_cylinder(length, radius, segments=16), rot, p0)
 
 
 def _panel(
@@ -369,7 +397,7 @@ def _fuselage(p: dict[str, Any]) -> _Mf:
     rad[-1] = 0.0
     prof = np.column_stack([rad, s])
     prof = np.vstack([[0.0, 0.0], prof])  # close along the axis
-    m = _Mf.revolve(manifold3d.CrossSection([prof]), circular_segments=32)
+    m = _revolve(manifold3d.CrossSection([prof]), segments=32)
     m = _affine(m, _Z_TO_X, (0.0, 0.0, 0.0))
 
     def lift(v: np.ndarray) -> np.ndarray:
@@ -425,7 +453,7 @@ def _engines(p: dict[str, Any], geo: dict[str, Any]) -> list[_Mf]:
         x_back = x_le + 0.35 * le - le
         for sz in (-1.0, 1.0):
             z = sz * f * geo["half"]
-            nac = _Mf.cylinder(le, 0.7 * re_, re_, circular_segments=_SEG)  # wide intake at the front
+            nac = _cylinder(le, 0.7 * re_, re_)  # wide intake at the front
             parts.append(_affine(nac, _Z_TO_X, (x_back, ye, z)))
             pyl_c = 0.6 * le
             xp = x_back + 0.5 * le
@@ -547,13 +575,42 @@ def _to_trimesh(m: _Mf) -> trimesh.Trimesh:
     return trimesh.Trimesh(vertices=v, faces=f, process=False)
 
 
+class ProceduralError(RuntimeError):
+    """An embedded shape could not be generated: a bug in our generator (or an
+    incompatible manifold3d), never a bad user mesh, so it stops the run."""
+
+    def __init__(self, family: str, index: int, seed: int, cause: str):
+        self.family, self.index, self.seed, self.cause = family, int(index), int(seed), cause
+        super().__init__(
+            f"procedural {family}[{index}] (seed {seed}) could not be generated: {cause} "
+            f"(manifold3d {_manifold_version()}; this is a bug in spodify.data.procedural, please report it)"
+        )
+
+    def __reduce__(self):  # picklable across worker processes
+        return (ProceduralError, (self.family, self.index, self.seed, self.cause))
+
+
+def _manifold_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("manifold3d")
+    except PackageNotFoundError:  # pragma: no cover - installed with spodify
+        return "unknown"
+
+
 def generate_shape(family: str, index: int, seed: int = 0) -> trimesh.Trimesh:
     """Watertight, outward-oriented mesh of shape ``index`` of ``family``.
 
     Frame: y up, centred on the bounding-box centre, longest side = 1.
+    Raises ProceduralError (family, index, seed, cause) if the shape cannot be built.
     """
-    p = shape_params(family, index, seed)
-    m = _chair(p) if family == "chairs" else _airplane(p)
-    if m.status() != manifold3d.Error.NoError or m.is_empty():
-        raise RuntimeError(f"procedural {family}[{index}] (seed {seed}) failed: {m.status()}")
-    return _to_trimesh(m)
+    p = shape_params(family, index, seed)  # a bad family or index is the caller's ValueError
+    try:
+        m = _chair(p) if family == "chairs" else _airplane(p)
+        status = m.status()
+        if status != manifold3d.Error.NoError or m.is_empty():
+            raise RuntimeError(f"manifold status {status}, empty={m.is_empty()}")
+        return _to_trimesh(m)
+    except Exception as exc:
+        raise ProceduralError(family, index, seed, f"{type(exc).__name__}: {exc}") from exc

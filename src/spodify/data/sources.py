@@ -36,16 +36,14 @@ class ShapeSource:
     category: str = ""
 
     def load(self) -> trimesh.Trimesh:
-        """The mesh, validated; raises MeshError with the reason."""
+        """The mesh, validated; raises MeshError with the reason (a file), or
+        spodify.data.procedural.ProceduralError (an embedded shape that cannot be built)."""
         if self.path is not None:
             return load_mesh(self.path)
         from spodify.data.procedural import generate_shape
 
-        try:
-            mesh = generate_shape(self.family, self.index, self.seed)
-        except Exception as exc:
-            raise MeshError(self.id, f"procedural generation failed: {exc}") from None
-        return validate_mesh(mesh, self.id)
+        # a ProceduralError is our bug, not bad data: it propagates and stops the run
+        return validate_mesh(generate_shape(self.family, self.index, self.seed), self.id)
 
     def fingerprint(self) -> str:
         """sha256 of the file bytes, or of the generator parameters and version."""
