@@ -1,18 +1,23 @@
 # Two commands do all set-up on a fresh machine:  `make demo`  and  `make test`.
+# Both install the exact versions in requirements.lock (torch==2.13.0 included: the CPU build on
+# our machines). GPU users: README, "Dependencies".
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# torch is pinned here (not in pyproject) so this machine takes its local CPU build;
-# GPU users install their own torch build and then `pip install -e .`.
-TORCH_PIN ?= torch==2.13.0
+LOCK := requirements.lock
+LATEST ?= .venv-latest
+PYTEST_ARGS ?= -q --timeout=900 tests
 
-.PHONY: venv demo test bench clean
+.PHONY: venv demo test test-latest lock bench clean
 
-$(BIN)/.installed: pyproject.toml
+# Editing the lock or pyproject rebuilds the venv from scratch: nothing left over from an older set.
+$(BIN)/.installed: pyproject.toml $(LOCK)
+	rm -rf $(VENV)
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q $(TORCH_PIN)
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/python -m pip install -q "$$(grep -E '^pip==' $(LOCK))"
+	$(BIN)/python -m pip install -q -r $(LOCK)
+	$(BIN)/python -m pip install -q --no-deps --no-build-isolation -e .
+	$(BIN)/python -m pip check
 	touch $@
 
 venv: $(BIN)/.installed
@@ -21,10 +26,28 @@ demo: venv
 	bash scripts/demo.sh $(BIN)/python
 
 test: venv
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q --timeout=900 tests
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest $(PYTEST_ARGS)
+
+# Drift check (does not gate CI): the newest releases pyproject's ranges allow, in $(LATEST),
+# then the suite. torch stays at the locked release (a newer one is a multi-GB CUDA download here).
+# When it passes, `make lock` writes those versions into the lock.
+test-latest:
+	rm -rf $(LATEST)
+	$(PY) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install -q --upgrade pip
+	$(LATEST)/bin/python -m pip install -q "$$(grep -E '^torch==' $(LOCK))"
+	$(LATEST)/bin/python -m pip install -q -e '.[dev]'
+	$(LATEST)/bin/python -m pip check
+	$(LATEST)/bin/python scripts/lock.py diff $(LOCK)
+	OMP_NUM_THREADS=1 $(LATEST)/bin/python -m pytest $(PYTEST_ARGS)
+
+lock:
+	test -x $(LATEST)/bin/python || { echo "run 'make test-latest' first (and let it pass)"; exit 2; }
+	$(LATEST)/bin/python scripts/lock.py write $(LOCK)
+	@echo "now run 'make test' (reinstalls from the new lock) and commit $(LOCK)"
 
 bench: venv
 	$(BIN)/python benchmarks/encode.py
 
 clean:
-	rm -rf $(VENV) outputs multirun .cache
+	rm -rf $(VENV) $(LATEST) outputs multirun .cache

@@ -11,6 +11,9 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
+import hydra_plugins.hydra_joblib_launcher  # noqa: F401  (the dev extra installs both launchers)
+import hydra_plugins.hydra_submitit_launcher  # noqa: F401
+
 from spodify.config import register_configs
 from spodify.training.synthetic import make_synthetic_artifact
 
@@ -24,14 +27,12 @@ def _compose(*overrides: str):
 
 
 def test_joblib_launcher_composes_with_an_experiment():
-    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
     cfg = _compose("+experiment=ablation_d", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
     assert cfg.hydra.launcher._target_.endswith("JoblibLauncher") and cfg.hydra.launcher.n_jobs == 2
     assert cfg.hydra.sweeper.params.d == "256,512,786,1000"
 
 
 def test_slurm_preset_composes_with_ddp():
-    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
     cfg = _compose("+experiment=ablation_d", "hydra/launcher=slurm", "hydra.launcher.partition=gpu",
                    "hydra.launcher.gpus_per_node=4", "hydra.launcher.tasks_per_node=4", "+trainer=ddp", "trainer.devices=4")
     launcher = cfg.hydra.launcher
@@ -43,7 +44,6 @@ def test_slurm_preset_composes_with_ddp():
 
 @pytest.mark.slow
 def test_joblib_multirun_fans_out(tmp_path):
-    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
     art = make_synthetic_artifact(tmp_path / "art", n_fit=32, n_heldout=4, coeff_shape=(4, 4, 4)).root
     sweep = tmp_path / "sweep"
     cmd = [sys.executable, str(ROOT / "train.py"), "-m", "d=4,8", f"artifact_dir={art}", "model=mlp_small",

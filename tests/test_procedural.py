@@ -193,3 +193,21 @@ def test_encoder_stops_on_a_generator_bug(monkeypatch: pytest.MonkeyPatch, tmp_p
     with pytest.raises(ProceduralError, match=r"chairs\[3\].*simulated API break"):
         encode_sources(sources, store, workers=workers, progress=False)
     assert not list(Path(tmp_path).rglob("*failure*")), "a generator bug must not be cached as a mesh failure"
+
+
+# Volume and area of the first shapes, measured on manifold3d 3.5.5 and 4.0.0 (they agree to
+# 1.1e-7 relative; 4.0 triangulates with fewer vertices, the surface is the same). A generator or
+# manifold3d change that moves the embedded data set fails here.
+KNOWN_SHAPES = {
+    "chairs": ([0.04184024, 0.02711868, 0.02609544, 0.02942674, 0.02553877], [2.044072, 1.67731, 1.714227, 1.78816, 1.672499]),
+    "airplanes": ([0.004757664, 0.008462462, 0.01006282, 0.004514685, 0.007590873], [0.4528596, 0.6204109, 0.5556613, 0.4210258, 0.4965387]),
+}
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_shapes_equal_the_recorded_ones(family: str) -> None:
+    volumes, areas = KNOWN_SHAPES[family]
+    for i, (vol, area) in enumerate(zip(volumes, areas)):
+        m = generate_shape(family, i)
+        assert m.volume == pytest.approx(vol, rel=1e-6), (family, i)
+        assert m.area == pytest.approx(area, rel=1e-6), (family, i)

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-distributed = pytest.importorskip("distributed")
-import cloudpickle  # noqa: E402  (a dependency of distributed)
+import cloudpickle  # a dependency of distributed
+import distributed  # the dev extra installs it: a missing one is an error, not a skip
 
 from spodify.config import DataConfig, EncoderConfig  # noqa: E402
 from spodify.data.sources import ShapeSource, procedural_sources  # noqa: E402
