@@ -6,6 +6,7 @@ defaults:
   - _self_
 
 mode: sample              # sample | interpolate | reconstruct
+baseline: null            # gaussian | oracle: samples from a baseline of the training α, no model (spodify.baselines)
 run_dir: null             # a training run directory (outputs/train/<time>)
 ckpt: last                # <run_dir>/checkpoints/last.ckpt, or a checkpoint file
 artifact_dir: null        # default: the artifact recorded in the checkpoint (its hash is checked)

@@ -7,6 +7,7 @@ defaults:
   - _self_
 
 d: 512
+train_rows: fit         # fit | all: also train on the shapes projected onto the basis (data.select=random)
 seed: 0
 batch_size: 32
 ckpt_path: null          # "last" = <run dir>/checkpoints/last.ckpt (with hydra.run.dir=<run>), or a file

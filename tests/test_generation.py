@@ -178,3 +178,21 @@ def test_entry_scripts_compose_and_run(run, tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     assert "seconds per object" in p.stdout
     assert json.loads((train_dir / "samples" / "generation.json").read_text())["num_samples"] == 2
+
+
+@pytest.mark.parametrize("kind", ["oracle", "gaussian"])
+def test_baseline_generator_from_a_run(run, tmp_path, kind):
+    """generate.py baseline=…: α from the run's training rows instead of a model, written like samples."""
+    out = run_generate(gen_cfg(run["run_dir"], baseline=kind, num_samples=6, out_dir=str(tmp_path / kind)))
+    res = json.loads((out / "generation.json").read_text(), parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
+    assert res["baseline"] == kind and res["d"] == 8 and res["num_training_rows"] == 40
+    alpha = np.load(out / "alpha.npy")
+    train = run["art"].features[:, :8]
+    nearest = np.abs(alpha[:, None, :] - train[None]).max(axis=2).min(axis=1)
+    if kind == "oracle":  # every sample is a training row
+        np.testing.assert_allclose(nearest, 0.0, atol=1e-12)
+    else:  # fresh draws, none a training row, on the training rows' scale
+        assert nearest.min() > 1e-6 and np.all(np.abs(alpha.mean(0) - train.mean(0)) < 3 * train.std(0))
+    assert res["num_valid"] == sum(1 for m in res["meshes"] if m)
+    with pytest.raises(ValueError, match="mode=sample"):
+        run_generate(gen_cfg(run["run_dir"], baseline=kind, mode="interpolate"))

@@ -57,3 +57,36 @@ def test_train_then_evaluate_a_run(real):
                                    novelty_train=0, out_dir=str(base / "eval_lean")))
     assert "novelty_median" not in lean and not (base / "eval_lean" / "novelty.png").exists()
     assert lean["mmd_cd"] == pytest.approx(result["mmd_cd"]) and lean["cov_cd"] == result["cov_cd"]
+    # the floor and the ceiling beside the run, on the same references, in the same table
+    assert set(result["baselines"]) == {"oracle", "gaussian"}
+    for name, row in result["baselines"].items():
+        assert row["num_samples"] == 6 and row["num_references"] == 6 and row["generator"] == name
+        assert (run_dir / "eval" / "baselines" / name / "metrics.json").exists()
+    table = (run_dir / "eval" / "metrics.md").read_text().splitlines()
+    assert [line.split("|")[1].strip() for line in table[2:]] == ["model", "oracle", "gaussian"]
+    # held-out shapes' own distance to the training set, beside the samples'
+    assert result["heldout_novelty_median"] > 0 and result["novelty_ratio"] == pytest.approx(
+        result["novelty_median"] / result["heldout_novelty_median"])
+    nov = json.loads((run_dir / "eval" / "novelty.json").read_text())
+    assert len(nov["heldout_distances"]) == 6
+
+
+def test_train_rows_all_adds_the_projected_shapes_never_the_heldout(real):
+    """data.select=random fits the basis on some shapes and projects the rest: train_rows=all
+    trains on those too, validation and references stay the held-out shapes."""
+    from spodify.training.datamodule import SpectralDataModule
+
+    _, base = real
+    data = DataConfig(name="chairs", family="chairs", num_shapes=30, heldout_fraction=0.2, select="random", select_n=10)
+    art = SpectralArtifact.load(prepare_artifact(data, EncoderConfig(resolution=24, workers=2, pictures=False), base / "cache", progress=False))
+    assert len(art.ids) == 10 and art.num_heldout == 6 and len(art.heldout_ids) == 20
+    fit = SpectralDataModule(d=8, artifact_dir=art.root, on_device=False)
+    every = SpectralDataModule(d=8, artifact_dir=art.root, on_device=False, train_rows="all")
+    fit.setup("fit"), every.setup("fit")
+    assert fit.train_alpha.shape == (10, 8) and every.train_alpha.shape == (24, 8)
+    assert fit.val_alpha.shape == every.val_alpha.shape == (6, 8)
+    expected = np.concatenate([art.features[:, :8], art.heldout_features[6:, :8]])
+    np.testing.assert_allclose(every.normalizer.denormalize(every.train_alpha.double().numpy()), expected, rtol=1e-5, atol=1e-6)
+    assert set(art.reference_ids).isdisjoint(art.training_rows(8, include_projected=True)[1])
+    with pytest.raises(ValueError, match="train_rows"):
+        SpectralDataModule(d=8, artifact_dir=art.root, train_rows="everything")

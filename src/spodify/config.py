@@ -180,10 +180,13 @@ class TrainConfig:
     data_on_device: keep α̂ on the device and index batches (false: a torch DataLoader);
     ckpt_path: "last" (<run dir>/checkpoints/last.ckpt) or a path, to resume;
     compile: torch.compile the denoiser; num_threads: torch threads (None: torch's default);
+    train_rows: fit (the basis's fit shapes) | all (also the shapes projected onto the basis
+    without fitting it, data.select=random|cluster; never the held-out ones);
     trainer: keyword arguments of lightning.Trainer.
     """
 
     d: int = 512
+    train_rows: str = "fit"
     seed: int = 0
     batch_size: int = 32
     num_workers: int = 0
@@ -210,6 +213,7 @@ class GenerateConfig:
     """generate.py: mode sample | interpolate | reconstruct."""
 
     mode: str = "sample"
+    baseline: Optional[str] = None  # gaussian | oracle: draw from a baseline instead of a model
     run_dir: Optional[str] = None
     ckpt: str = "last"
     artifact_dir: Optional[str] = None

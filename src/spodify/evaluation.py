@@ -31,12 +31,15 @@ from spodify.data.meshio import MESH_SUFFIXES, MeshError, load_mesh
 from spodify.store import atomic_write_json
 
 METRIC_COLUMNS = ("mmd_cd", "cov_cd", "nna_cd", "jsd")
+QUALITY_COLUMNS = (*METRIC_COLUMNS, "novelty_median", "heldout_novelty_median", "single_component", "watertight", "mean_components", "with_floaters")
 HEADERS = {
     "mmd_cd": "MMD-CD ×10³ ↓",
     "cov_cd": "COV-CD % ↑",
     "nna_cd": "1-NNA-CD % (50 ideal)",
     "jsd": "JSD ↓",
+    "generator": "generator",
     "novelty_median": "novelty median CD",
+    "heldout_novelty_median": "held-out novelty median CD",
     "single_component": "single component %",
     "watertight": "watertight %",
     "mean_components": "components (mean)",
@@ -52,7 +55,9 @@ class EvaluateConfig:
     n_points: points per shape; normalization: unit_cube (paper) | unit_sphere;
     max_references: cap on references (None: all); emd: also EMD metrics (slow);
     novelty_train: training shapes that shape novelty searches (None: max(4 × references, 256);
-    0: no novelty, which saves the largest Chamfer matrix in a sweep of many runs).
+    0: no novelty, which saves the largest Chamfer matrix in a sweep of many runs);
+    baselines: with run_dir, also score the oracle (training shapes decoded through the same
+    basis) and a Gaussian fitted to the training α on the same references (spodify.baselines).
     """
 
     run_dir: Optional[str] = None
@@ -64,6 +69,7 @@ class EvaluateConfig:
     num_samples: Optional[int] = None
     max_references: Optional[int] = None
     novelty_train: Optional[int] = None
+    baselines: bool = True
     n_points: int = 2048
     normalization: str = "unit_cube"
     seed: int = 0
@@ -138,15 +144,20 @@ def evaluate_sets(
         nov = novelty(s_pc, t_pc, device=device, progress=cfg.progress)
         d = nov["distances"]
         result.update({"novelty_median": float(np.median(d)), "novelty_mean": float(np.mean(d)), "novelty_min": float(np.min(d))})
-        novelty_histogram(d, out_dir / "novelty.png")
+        # the same distances for the held-out real shapes: a generator that copies sits left of
+        # them, one that breaks shapes far right
+        d_ref = novelty(r_pc, t_pc, device=device, progress=cfg.progress)["distances"]
+        result["heldout_novelty_median"] = float(np.median(d_ref))
+        result["novelty_ratio"] = result["novelty_median"] / result["heldout_novelty_median"] if result["heldout_novelty_median"] > 0 else float("nan")
+        novelty_histogram(d, out_dir / "novelty.png", reference_distances=d_ref)
         _novelty_pairs(samples, train, s_keep, nov, out_dir / "novelty_pairs.png")
-        atomic_write_json(out_dir / "novelty.json", {"distances": d.tolist(), "nearest_train": nov["indices"].tolist()})
+        atomic_write_json(out_dir / "novelty.json", {"distances": d.tolist(), "nearest_train": nov["indices"].tolist(), "heldout_distances": d_ref.tolist()})
     result["protocol"] = {"n_points": cfg.n_points, "normalization": cfg.normalization, "seed": cfg.seed, "chamfer": "PointFlow (squared NN distances, both ways, summed)"}
     result["seconds"] = time.perf_counter() - t0
     if extra:
         result.update(extra)
     atomic_write_json(out_dir / "metrics.json", result)
-    write_table([result], out_dir / "metrics", columns=[c for c in (*METRIC_COLUMNS, "novelty_median", "single_component", "watertight", "mean_components", "with_floaters") if c in result])
+    write_table([result], out_dir / "metrics", columns=[c for c in QUALITY_COLUMNS if c in result])
     return result
 
 
@@ -292,7 +303,8 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
 
     run_dir = Path(cfg.run_dir)
     module, artifact = load_model(find_checkpoint(run_dir), cfg.device)
-    ref_ids = artifact.heldout_ids[: cfg.max_references] if cfg.max_references else artifact.heldout_ids
+    held_out = artifact.reference_ids  # never the unselected (projected) shapes: a model may train on those
+    ref_ids = held_out[: cfg.max_references] if cfg.max_references else held_out
     if not ref_ids:
         raise ValueError(f"the artifact {artifact.root} has no held-out shapes: train with data.heldout_fraction > 0 to evaluate")
     n = cfg.num_samples or len(ref_ids)
@@ -304,16 +316,37 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
     files = gen["meshes"][:n]
     samples = [trimesh.load(sample_dir / f, force="mesh", process=False) if f else None for f in files]
     refs = _source_meshes(artifact.meta, ref_ids, "references")
+    train_alpha, train_ids = artifact.training_rows(module.d, include_projected=module.trains_on_projected)
     n_train = max(len(refs) * 4, 256) if cfg.novelty_train is None else int(cfg.novelty_train)
-    train = _source_meshes(artifact.meta, artifact.ids[:n_train], "training shapes") if n_train > 0 else None
+    train = _source_meshes(artifact.meta, train_ids[:n_train], "training shapes") if n_train > 0 else None
     extra = {"run_dir": str(run_dir), "d": module.d, "artifact": str(artifact.root), **efficiency_row(run_dir, artifact.meta, module.d)}
     out = Path(cfg.out_dir or run_dir / "eval")
-    result = evaluate_sets(samples, refs, out, train, cfg, extra)
+    result = evaluate_sets(samples, refs, out, train, cfg, {"generator": "model", **extra})
+    if cfg.baselines:
+        result["baselines"] = evaluate_baselines(artifact, train_alpha, refs, train, len(samples), out, cfg)
+        rows = [result, *result["baselines"].values()]
+        write_table(rows, out / "metrics", columns=[c for c in QUALITY_COLUMNS if c in result], keys=["generator"])
+        atomic_write_json(out / "metrics.json", result)
     eff = {k: extra[k] for k in ("representation_dim", "compression_rate", "train_peak_memory_mb", "it_per_s", "train_duration_s", "inference_s_per_object")}
     write_table([eff], out / "efficiency", columns=list(eff))
     _print(out)
     print((out / "efficiency.md").read_text())
     return result
+
+
+def evaluate_baselines(artifact, train_alpha: np.ndarray, refs, train, n: int, out: Path, cfg: EvaluateConfig) -> dict[str, dict]:
+    """The oracle and the Gaussian-α baseline (spodify.baselines), n shapes each, decoded through the
+    run's basis and scored against the same references; each writes <out>/baselines/<name>/."""
+    from spodify.baselines import BASELINES, baseline_alpha
+    from spodify.decode import decode_features
+
+    rows = {}
+    for kind in BASELINES:
+        alpha = baseline_alpha(kind, train_alpha, n, seed=cfg.seed)
+        meshes = decode_features(alpha, artifact, progress=cfg.progress)
+        r = evaluate_sets(meshes, refs, out / "baselines" / kind, train, cfg, {"generator": kind, "d": int(train_alpha.shape[1])})
+        rows[kind] = {k: v for k, v in r.items() if k != "protocol"}
+    return rows
 
 
 def evaluate(cfg: EvaluateConfig) -> Any:

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from spodify.data.meshio import save_mesh
+from spodify.store import atomic_write_json
 from spodify.spectral_basis import SpectralArtifact
 from spodify.training.module import CHECKPOINT_KEY, SpoDifyModule, check_artifact_hash
 
@@ -166,7 +167,6 @@ def generate_samples(
     sync()
     t_sample = time.perf_counter() - t0
     alpha = np.concatenate(chunks) if chunks else np.zeros((0, module.d))
-    np.save(out_dir / "alpha.npy", alpha)
     result: dict[str, Any] = {
         "num_samples": int(num_samples),
         "batch_size": int(batch_size),
@@ -176,6 +176,25 @@ def generate_samples(
         "sampling_seconds": t_sample,
         "sampling_seconds_per_object": t_sample / max(1, num_samples),
     }
+    return write_samples(alpha, artifact, out_dir, result, mesh_format, gallery_max, decode, progress)
+
+
+def write_samples(
+    alpha: np.ndarray,
+    artifact: SpectralArtifact,
+    out_dir: str | Path,
+    result: dict[str, Any],
+    mesh_format: str = "obj",
+    gallery_max: int = 16,
+    decode: bool = True,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Sampled α (n, d) → alpha.npy, decoded meshes sample_XXXX.<fmt>, gallery.png and
+    generation.json (`result` plus decoding facts); returns the JSON."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    num_samples = len(alpha)
+    np.save(out_dir / "alpha.npy", alpha)
     if decode:
         t0 = time.perf_counter()
         meshes = _decode(alpha, artifact, progress)
@@ -191,8 +210,38 @@ def generate_samples(
             if shown else None,
         )
         result["seconds_per_object"] = result["sampling_seconds_per_object"] + result["decoding_seconds_per_object"]
-    (out_dir / "generation.json").write_text(json.dumps(_json_safe(result), indent=2, allow_nan=False))
+    atomic_write_json(out_dir / "generation.json", _json_safe(result))
     return result
+
+
+def generate_baseline(cfg) -> Path:
+    """generate.py baseline=gaussian|oracle: α from a baseline of the training rows
+    (spodify.baselines) instead of a model, decoded and written like model samples.
+
+    With run_dir: that run's artifact, d and training rows; otherwise the artifact of
+    data + encoder (built if needed) at d.
+    """
+    from spodify.baselines import baseline_alpha
+
+    if cfg.run_dir:
+        module, artifact = load_model(find_checkpoint(cfg.run_dir, cfg.get("ckpt", "last")), "cpu", cfg.get("artifact_dir"))
+        d, projected = module.d, module.trains_on_projected
+    else:
+        from spodify.encode import prepare_artifact
+
+        art_dir = cfg.get("artifact_dir") or prepare_artifact(cfg.data, cfg.encoder, cfg.paths.cache_dir, progress=cfg.get("progress", True))
+        artifact, d, projected = SpectralArtifact.load(art_dir), int(cfg.d), False
+    train_alpha, _ = artifact.training_rows(d, include_projected=projected)
+    t0 = time.perf_counter()
+    alpha = baseline_alpha(cfg.baseline, train_alpha, cfg.num_samples, seed=cfg.seed)
+    t_sample = time.perf_counter() - t0
+    out_dir = Path(cfg.out_dir) if cfg.out_dir else (Path(cfg.run_dir) if cfg.run_dir else Path("outputs")) / f"baseline_{cfg.baseline}"
+    result = {"baseline": cfg.baseline, "num_samples": int(cfg.num_samples), "seed": int(cfg.seed), "d": d,
+              "artifact": str(artifact.root), "num_training_rows": int(len(train_alpha)), "device": "cpu",
+              "sampling_seconds": t_sample, "sampling_seconds_per_object": t_sample / max(1, cfg.num_samples)}
+    res = write_samples(alpha, artifact, out_dir, result, cfg.mesh_format, cfg.gallery_max, progress=cfg.get("progress", True))
+    print(f"[generate] baseline {cfg.baseline}: {res.get('num_valid', '?')}/{res['num_samples']} meshes in {out_dir}")
+    return out_dir
 
 
 def resolve_shape(artifact: SpectralArtifact, key: str | int) -> tuple[str, np.ndarray]:
@@ -273,6 +322,10 @@ def interpolate(
 def run_generate(cfg) -> Path:
     """generate.py: dispatch on cfg.mode; returns the output directory."""
     mode = cfg.mode
+    if cfg.get("baseline"):
+        if mode != "sample":
+            raise ValueError(f"baseline={cfg.baseline} draws samples: it goes with mode=sample, not mode={mode}")
+        return generate_baseline(cfg)
     if mode == "reconstruct":
         from spodify.reconstruction import run_reconstruct
 
@@ -305,6 +358,8 @@ __all__ = [
     "load_model",
     "load_artifact_for",
     "generate_samples",
+    "generate_baseline",
+    "write_samples",
     "interpolate",
     "resolve_shape",
     "slerp",

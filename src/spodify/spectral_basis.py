@@ -293,6 +293,27 @@ class SpectralArtifact:
         return int(d)
 
     @property
+    def num_heldout(self) -> int:
+        """Shapes held out of everything (validation, evaluation references): the first
+        ``num_heldout`` of ``heldout_ids``; the rest are unselected shapes (projected, not fitted)."""
+        return int(self.meta.get("num_heldout", len(self.heldout_ids)))
+
+    @property
+    def reference_ids(self) -> list[str]:
+        """The held-out shapes only: what a generator is scored against."""
+        return self.heldout_ids[: self.num_heldout]
+
+    def training_rows(self, d: int, include_projected: bool = False) -> tuple[np.ndarray, list[str]]:
+        """α (n, d) and ids of the shapes a model trains on: the basis's fit shapes, plus with
+        ``include_projected`` the unselected shapes projected onto it (α = C V_d), never the held-out."""
+        d = self.check_d(d)
+        alpha, ids = self.features[:, :d], list(self.ids)
+        if include_projected and len(self.heldout_ids) > self.num_heldout:
+            alpha = np.concatenate([alpha, self.heldout_features[self.num_heldout :, :d]])
+            ids += self.heldout_ids[self.num_heldout :]
+        return alpha, ids
+
+    @property
     def content_hash(self) -> str:
         return self.meta.get("content_hash") or artifact_content_hash(self.root)
 

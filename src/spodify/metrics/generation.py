@@ -284,6 +284,7 @@ def novelty_histogram(
     bins: int = 50,
     title: str = "Shape novelty",
     xlabel: str = "Chamfer distance to the nearest training shape",
+    reference_distances: ArrayLike | None = None,
 ) -> Path:
     """Write a PNG histogram of novelty distances, atomically (temp file + rename).
 
@@ -292,6 +293,8 @@ def novelty_histogram(
     Args:
         distances: ``(N,)`` CD values.
         path: output ``.png`` path; its folder is created if missing.
+        reference_distances: the same distances for held-out real shapes, drawn beside the
+            samples' (a copying generator sits left of them, a shape-breaking one right).
 
     Returns:
         The written path.
@@ -307,10 +310,21 @@ def novelty_histogram(
     fig = Figure(figsize=(6, 4), dpi=120)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
-    ax.hist(d, bins=bins, color="#d9622b", edgecolor="white")
+    if reference_distances is None:
+        ax.hist(d, bins=bins, color="#d9622b", edgecolor="white")
+        ax.set_ylabel("number of samples")
+        ax.set_title(f"{title} (n = {d.size}, median = {np.median(d):.3g})")
+    else:
+        r = np.asarray(reference_distances, dtype=np.float64).ravel()
+        edges = np.histogram_bin_edges(np.concatenate([d, r]), bins=bins)
+        ax.hist(d, bins=edges, color="#d9622b", alpha=0.65, density=True, label=f"samples (median {np.median(d):.3g})")
+        ax.hist(r, bins=edges, color="#2b7bd9", alpha=0.55, density=True, label=f"held-out shapes (median {np.median(r):.3g})")
+        for v, c in ((np.median(d), "#d9622b"), (np.median(r), "#2b7bd9")):
+            ax.axvline(v, color=c, linestyle="--", linewidth=1)
+        ax.set_ylabel("density")
+        ax.legend()
+        ax.set_title(f"{title} (n = {d.size} samples, {r.size} held-out)")
     ax.set_xlabel(xlabel)
-    ax.set_ylabel("number of samples")
-    ax.set_title(f"{title} (n = {d.size}, median = {np.median(d):.3g})")
     fig.tight_layout()
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
     try:

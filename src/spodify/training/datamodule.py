@@ -108,11 +108,17 @@ class DeviceBatches:
             yield self.data.index_select(0, order[k * self.batch_size : (k + 1) * self.batch_size])
 
 
+TRAIN_ROWS = ("fit", "all")  # the basis's fit shapes | every shape not held out (fit + projected unselected)
+
+
 class SpectralDataModule(pl.LightningDataModule):
     """Spectral features of one artifact, truncated to d and normalised.
 
     artifact_dir: an existing artifact; otherwise `prepare_data` builds (or reuses) the
     one for data_cfg + encoder_cfg in cache_dir via `spodify.encode.prepare_artifact`.
+    train_rows: "fit" trains on the basis's fit shapes; "all" also on the shapes the basis
+    was not fitted on (data.select=random|cluster) projected onto it, α = C V_d. Validation
+    rows are the held-out shapes only.
     After `setup()`: `artifact`, `normalizer` (α_min, α_max), `sigma_data` (std of all
     entries of the training α̂), `train_alpha` (n, d) and `val_alpha` (n_ho, d) float32.
     """
@@ -130,6 +136,7 @@ class SpectralDataModule(pl.LightningDataModule):
         seed: int = 0,
         val_batch_size: int = 1024,
         progress: bool = True,
+        train_rows: str = "fit",
     ) -> None:
         super().__init__()
         if artifact_dir is None and (data_cfg is None or encoder_cfg is None):
@@ -138,6 +145,9 @@ class SpectralDataModule(pl.LightningDataModule):
         self.artifact_dir = Path(artifact_dir) if artifact_dir is not None else None
         self.data_cfg, self.encoder_cfg, self.cache_dir = data_cfg, encoder_cfg, cache_dir
         self.on_device, self.num_workers, self.seed, self.progress = on_device, num_workers, seed, progress
+        if train_rows not in TRAIN_ROWS:
+            raise ValueError(f"train_rows must be one of {TRAIN_ROWS}, got {train_rows!r}")
+        self.train_rows = train_rows
         self.artifact: Optional[SpectralArtifact] = None
 
     # --------------------------------------------------------------------- Lightning hooks
@@ -160,10 +170,11 @@ class SpectralDataModule(pl.LightningDataModule):
                 f"d={self.d} exceeds the rank {self.artifact.rank} of the artifact at {self.artifact_dir} "
                 f"({len(self.artifact.ids)} shapes fitted): choose d <= {self.artifact.rank} or fit more shapes"
             )
-        alpha = self.artifact.features[:, : self.d]
+        alpha, _ = self.artifact.training_rows(self.d, include_projected=self.train_rows == "all")
         self.normalizer = AlphaNormalizer.fit(alpha)
         train = torch.as_tensor(self.normalizer.normalize(alpha), dtype=torch.float32)
-        val = torch.as_tensor(self.normalizer.normalize(self.artifact.heldout_features[:, : self.d]), dtype=torch.float32)
+        held_out = self.artifact.heldout_features[: self.artifact.num_heldout, : self.d]  # never a training row
+        val = torch.as_tensor(self.normalizer.normalize(held_out), dtype=torch.float32)
         self.sigma_data = float(train.double().std())
         device = self._device()
         self.train_alpha = train.to(device) if self.on_device else train

@@ -123,6 +123,11 @@ class SpoDifyModule(pl.LightningModule):
         self.info = dict(info, sigma_data=float(sigma_data), d=self.d)
 
     @property
+    def trains_on_projected(self) -> bool:
+        """train_rows=all: the unselected shapes projected onto the basis are training rows too."""
+        return str(self.cfg.get("train_rows", "fit")) == "all"
+
+    @property
     def sigma_data(self) -> float:
         return float(self.info.get("sigma_data", self.net.sigma_data))
 
@@ -153,7 +158,7 @@ class SpoDifyModule(pl.LightningModule):
         loss = self.hot.loss
         if loss is None or loss.s is not self.scale_t or loss.alpha_min is not self.alpha_min_t:
             c = self.cfg.loss
-            loss = SpoDifyLoss(self.lam, self.alpha_min_t, self.scale_t, int(self.info["m"]), c.P_mean, c.P_std, self.basis_mode)
+            loss = SpoDifyLoss(self.lam, self.alpha_min_t, self.scale_t, c.P_mean, c.P_std, self.basis_mode)
             self.hot.loss = loss
         return loss
 

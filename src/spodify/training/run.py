@@ -116,6 +116,7 @@ def build(cfg: DictConfig, run_dir: Path, logger: bool = True):
         on_device=cfg.data_on_device,
         num_workers=cfg.num_workers,
         seed=cfg.seed,
+        train_rows=cfg.train_rows,
     )
     module = SpoDifyModule(cfg)
     if cfg.get("compile"):
