@@ -93,7 +93,7 @@ def test_loss_terms_and_lambda_mix(tmp_path):
     net = EDMPrecond(MLPDenoiser(d, width=16, depth=1, emb_dim=8), sigma_data=float(y.std()))
     terms = {}
     for mode in ("closed_form", "materialize"):
-        loss = SpoDifyLoss(0.3, amin, s, m=art.num_coefficients, basis_mode=mode)
+        loss = SpoDifyLoss(0.3, amin, s, basis_mode=mode)
         terms[mode] = loss(net, y, V=V, generator=torch.Generator().manual_seed(1))
     a, b = terms["closed_form"], terms["materialize"]
     assert a.loss.shape == a.sigma.shape == (40,)
@@ -101,9 +101,9 @@ def test_loss_terms_and_lambda_mix(tmp_path):
     torch.testing.assert_close(a.loss_basis, b.loss_basis, rtol=1e-4, atol=0)
     torch.testing.assert_close(a.loss, 0.7 * a.loss_alpha + 0.3 * a.loss_basis)
     with pytest.raises(ValueError, match="materialize"):
-        SpoDifyLoss(0.3, amin, s, m=216, basis_mode="materialize")(net, y)
+        SpoDifyLoss(0.3, amin, s, basis_mode="materialize")(net, y)
     with pytest.raises(ValueError, match="basis_mode"):
-        SpoDifyLoss(0.3, amin, s, m=216, basis_mode="exact")
+        SpoDifyLoss(0.3, amin, s, basis_mode="exact")
 
 
 def test_loss_functions_by_hand():
@@ -112,6 +112,19 @@ def test_loss_functions_by_hand():
     w = torch.tensor([[2.0]])
     s = torch.tensor([3.0, 0.5])
     assert loss_alpha(D, y, w).item() == pytest.approx(2 * (1 + 4) / 2)
-    assert loss_basis_closed_form(D, y, w, s, m=4).item() == pytest.approx(2 * (9 + 1) / 4)
+    # ‖s ⊙ e‖² / ‖s‖² = (9·1 + 0.25·4) / (9 + 0.25)
+    assert loss_basis_closed_form(D, y, w, s).item() == pytest.approx(2 * (9 + 1) / 9.25)
     V = torch.eye(4)[:, :2]  # orthonormal columns
-    assert loss_basis_materialized(D, y, w, torch.tensor([5.0, -1.0]), s, V).item() == pytest.approx(2 * (9 + 1) / 4)
+    assert loss_basis_materialized(D, y, w, torch.tensor([5.0, -1.0]), s, V).item() == pytest.approx(2 * (9 + 1) / 9.25)
+
+
+def test_basis_loss_equals_alpha_loss_for_an_even_error():
+    """The convention that makes λ meaningful: for the same error in every feature L_C = L_α,
+    whatever the scales s; for an error only in the low-energy features L_C ≪ L_α."""
+    w = torch.tensor([[1.5]])
+    s = torch.tensor([10.0, 1.0, 0.1, 0.01])
+    y = torch.zeros(1, 4)
+    even = torch.full((1, 4), 0.7)
+    assert loss_basis_closed_form(even, y, w, s).item() == pytest.approx(loss_alpha(even, y, w).item(), rel=1e-6)
+    tail = torch.tensor([[0.0, 0.0, 1.0, 1.0]])
+    assert loss_basis_closed_form(tail, y, w, s).item() < 1e-3 * loss_alpha(tail, y, w).item()

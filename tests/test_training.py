@@ -224,8 +224,8 @@ def test_materialize_mode_trains_and_matches_closed_form(art, tmp_path):
     torch.testing.assert_close(module.V, torch.from_numpy(np.array(art.basis(12))))  # read in row blocks, exact
     torch.testing.assert_close(dm.basis_tensor(block_rows=100), module.V)
     y = dm.train_alpha[:16]
-    closed = SpoDifyLoss(0.3, module.alpha_min_t, module.scale_t, 512, basis_mode="closed_form")
-    mat = SpoDifyLoss(0.3, module.alpha_min_t, module.scale_t, 512, basis_mode="materialize")
+    closed = SpoDifyLoss(0.3, module.alpha_min_t, module.scale_t, basis_mode="closed_form")
+    mat = SpoDifyLoss(0.3, module.alpha_min_t, module.scale_t, basis_mode="materialize")
     with torch.no_grad():
         a = closed(module.net, y, generator=torch.Generator().manual_seed(0))
         b = mat(module.net, y, V=module.V, generator=torch.Generator().manual_seed(0))

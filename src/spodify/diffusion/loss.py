@@ -1,15 +1,22 @@
 """The SpoDify loss: L = (1 − λ) L_α + λ L_C  (paper eq. 5–7, DESIGN §2 "Loss").
 
-With y = α̂ (normalised features), n ~ N(0, σ² I), ln σ ~ N(P_mean, P_std²),
-w = λ(σ) = (σ² + σ_d²)/(σ σ_d)² and D = D(y + n; σ):
+With y = α̂ (normalised features), e = D(y + n; σ) − y, n ~ N(0, σ² I),
+ln σ ~ N(P_mean, P_std²), w = λ(σ) = (σ² + σ_d²)/(σ σ_d)² and s = (α_max − α_min)/6:
 
-    L_α = w · mean_d (D − y)²
-    L_C = w · ‖(denorm(D) − denorm(y)) V_dᵀ‖² / m                   "materialize"
-        = w · ‖s ⊙ (D − y)‖² / m                                     "closed_form"
+    L_α = w · ‖e‖² / d                                            mean over the d features
+    L_C = w · ‖(denorm(D) − denorm(y)) V_dᵀ‖² / ‖s‖²              "materialize"
+        = w · ‖s ⊙ e‖² / ‖s‖²                                     "closed_form"
+
+Convention (docs/results.md, "The loss scale"): both terms are weighted means of the same
+per-feature squared error e_i², L_α with uniform weights 1/d, L_C with the basis-energy
+weights s_i²/‖s‖² (the DWT-coefficient error the paper's L_C measures, divided by ‖s‖² instead
+of m). For e of equal size in every feature L_C = L_α, so λ interpolates between uniform and
+basis-energy weighting. The paper gives no constant; with L_C a plain mean over m it would be
+d·mean(s²)/m ≈ 0.002–0.04 of L_α on our artifacts and λ ∈ (0, 1) would barely move the model.
 
 The two forms of L_C are equal because V_d has orthonormal columns (‖e V_dᵀ‖ = ‖e‖)
-and denorm(a) − denorm(b) = s ⊙ (a − b) with s = (α_max − α_min)/6. The closed form
-never touches the basis (m × d, gigabytes at 256³).
+and denorm(a) − denorm(b) = s ⊙ (a − b). The closed form never touches the basis
+(m × d, gigabytes at 256³).
 
 Every function returns per-sample terms of shape (B,), so callers can bin by σ.
 """
@@ -32,21 +39,21 @@ def loss_alpha(D: Tensor, y: Tensor, weight: Tensor) -> Tensor:
     return weight.flatten() * (D - y).square().mean(dim=1)
 
 
-def loss_basis_closed_form(D: Tensor, y: Tensor, weight: Tensor, s: Tensor, m: int) -> Tensor:
-    """L_C per sample by the shortcut: w · ‖s ⊙ (D − y)‖² / m. s: (d,) → (B,)."""
-    return weight.flatten() * (s * (D - y)).square().sum(dim=1) / m
+def loss_basis_closed_form(D: Tensor, y: Tensor, weight: Tensor, s: Tensor) -> Tensor:
+    """L_C per sample by the shortcut: w · ‖s ⊙ (D − y)‖² / ‖s‖². s: (d,) → (B,)."""
+    return weight.flatten() * (s * (D - y)).square().sum(dim=1) / s.square().sum()
 
 
 def loss_basis_materialized(
     D: Tensor, y: Tensor, weight: Tensor, alpha_min: Tensor, s: Tensor, V: Tensor
 ) -> Tensor:
-    """L_C per sample for real: w · ‖(denorm(D) − denorm(y)) V_dᵀ‖² / m. V: (m, d) → (B,)."""
+    """L_C per sample for real: w · ‖(denorm(D) − denorm(y)) V_dᵀ‖² / ‖s‖². V: (m, d) → (B,)."""
 
     def denorm(a: Tensor) -> Tensor:
         return (a + 3) * s + alpha_min
 
     C_err = (denorm(D) - denorm(y)) @ V.T  # (B, m): error in DWT coefficients
-    return weight.flatten() * C_err.square().mean(dim=1)
+    return weight.flatten() * C_err.square().sum(dim=1) / s.square().sum()
 
 
 @dataclass
@@ -62,9 +69,8 @@ class LossTerms:
 class SpoDifyLoss:
     """EDM training loss with the basis term. Call as `loss(D, y)` with D an EDMPrecond.
 
-    lam: λ; alpha_min, s: (d,) denormalisation (offset, scale); m: number of DWT
-    coefficients; basis_mode "closed_form" (V not needed) or "materialize" (V: (m, d)
-    given to `__call__`).
+    lam: λ; alpha_min, s: (d,) denormalisation (offset, scale); basis_mode "closed_form"
+    (V not needed) or "materialize" (V: (m, d) given to `__call__`).
     """
 
     def __init__(
@@ -72,7 +78,6 @@ class SpoDifyLoss:
         lam: float,
         alpha_min: Tensor,
         s: Tensor,
-        m: int,
         P_mean: float = -1.2,
         P_std: float = 1.2,
         basis_mode: str = "closed_form",
@@ -81,7 +86,7 @@ class SpoDifyLoss:
             raise ValueError(f"loss.basis_mode must be one of {BASIS_MODES}, got {basis_mode!r}")
         if not 0.0 <= lam <= 1.0:
             raise ValueError(f"loss.lambda must be in [0, 1], got {lam}")
-        self.lam, self.m, self.P_mean, self.P_std, self.basis_mode = float(lam), int(m), P_mean, P_std, basis_mode
+        self.lam, self.P_mean, self.P_std, self.basis_mode = float(lam), P_mean, P_std, basis_mode
         self.alpha_min, self.s = alpha_min, s
 
     def __call__(
@@ -98,7 +103,7 @@ class SpoDifyLoss:
         D_yn = D(y + n, sigma)
         L_alpha = loss_alpha(D_yn, y, weight)
         if self.basis_mode == "closed_form":
-            L_C = loss_basis_closed_form(D_yn, y, weight, self.s, self.m)
+            L_C = loss_basis_closed_form(D_yn, y, weight, self.s)
         else:
             if V is None:
                 raise ValueError("basis_mode='materialize' needs the basis V_d (m, d)")
@@ -135,12 +140,12 @@ def check_basis_shortcut(
     weight = loss_weight(sigma, y.std())
     s = torch.as_tensor(norm.scale, dtype=dtype)
     alpha_min = torch.as_tensor(norm.alpha_min, dtype=dtype)
-    closed = loss_basis_closed_form(D, y, weight, s, V.shape[0]).mean().item()
+    closed = loss_basis_closed_form(D, y, weight, s).mean().item()
     sq = torch.zeros(batch_size, dtype=dtype)
-    for a in range(0, V.shape[0], block_rows):
+    for a in range(0, V.shape[0], block_rows):  # the squared norm over m is a sum over row blocks
         Vb = torch.as_tensor(np.array(V[a : a + block_rows]), dtype=dtype)
-        sq += loss_basis_materialized(D, y, weight, alpha_min, s, Vb) * Vb.shape[0]
-    return closed, (sq / V.shape[0]).mean().item()
+        sq += loss_basis_materialized(D, y, weight, alpha_min, s, Vb)
+    return closed, sq.mean().item()
 
 
 __all__ = [
