@@ -8,6 +8,7 @@ defaults:
 
 d: 512
 train_rows: fit         # fit | all: also train on the shapes projected onto the basis (data.select=random)
+alpha_normalization: minmax  # minmax (paper) | standard | global (one scale for every feature)
 seed: 0
 batch_size: 32
 ckpt_path: null          # "last" = <run dir>/checkpoints/last.ckpt (with hydra.run.dir=<run>), or a file

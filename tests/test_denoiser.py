@@ -128,3 +128,23 @@ def test_basis_loss_equals_alpha_loss_for_an_even_error():
     assert loss_basis_closed_form(even, y, w, s).item() == pytest.approx(loss_alpha(even, y, w).item(), rel=1e-6)
     tail = torch.tensor([[0.0, 0.0, 1.0, 1.0]])
     assert loss_basis_closed_form(tail, y, w, s).item() < 1e-3 * loss_alpha(tail, y, w).item()
+
+
+@pytest.mark.parametrize("kind", ["minmax", "standard", "global"])
+def test_normalizer_kinds_round_trip_and_their_statistics(kind):
+    rng = np.random.default_rng(1)
+    alpha = rng.standard_normal((400, 5)) * [50.0, 5.0, 1.0, 0.1, 0.01] + [200.0, 0.0, 1.0, 0.0, -1.0]
+    norm = AlphaNormalizer.fit(alpha, kind=kind)
+    y = norm.normalize(alpha)
+    np.testing.assert_allclose(norm.denormalize(y), alpha, rtol=1e-12, atol=1e-10)
+    if kind == "minmax":
+        np.testing.assert_allclose(y.min(0), -3) and np.testing.assert_allclose(y.max(0), 3)
+    elif kind == "standard":
+        np.testing.assert_allclose(y.mean(0), 0, atol=1e-12) and np.testing.assert_allclose(y.std(0), 1)
+    else:  # one scale: centred, mean per-dimension variance 1, the spectrum's ratios kept
+        np.testing.assert_allclose(y.mean(0), 0, atol=1e-12)
+        assert np.mean(y.var(0)) == pytest.approx(1.0)
+        np.testing.assert_allclose(y.std(0) / y.std(0)[0], alpha.std(0) / alpha.std(0)[0])
+        np.testing.assert_allclose(norm.scale, norm.scale[0])
+    with pytest.raises(ValueError, match="alpha_normalization"):
+        AlphaNormalizer.fit(alpha, kind="zscore")

@@ -182,11 +182,14 @@ class TrainConfig:
     compile: torch.compile the denoiser; num_threads: torch threads (None: torch's default);
     train_rows: fit (the basis's fit shapes) | all (also the shapes projected onto the basis
     without fitting it, data.select=random|cluster; never the held-out ones);
+    alpha_normalization: minmax (the paper's, per dimension to [-3, 3]) | standard | global
+    (one scale: keeps the spectrum, see spodify.diffusion.normalize);
     trainer: keyword arguments of lightning.Trainer.
     """
 
     d: int = 512
     train_rows: str = "fit"
+    alpha_normalization: str = "minmax"
     seed: int = 0
     batch_size: int = 32
     num_workers: int = 0

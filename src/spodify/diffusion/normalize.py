@@ -1,8 +1,17 @@
-"""Per-dimension min–max normalisation of spectral features to [-3, 3] (DESIGN §2).
+"""Per-dimension affine normalisation of spectral features (DESIGN §2 "Normalising α").
+
+Every kind is stored the same way, as α_min, α_max ∈ ℝ^d with
 
     α̂ = 6 (α − α_min) / (α_max − α_min) − 3,      α = (α̂ + 3) s + α_min,   s = (α_max − α_min) / 6
 
-α_min, α_max ∈ ℝ^d come from the training rows and are stored with the checkpoint.
+so checkpoints, denormalisation and the basis loss's scale s do not depend on the kind:
+
+  minmax    α_min, α_max = the training rows' per-dimension minimum and maximum (the paper's):
+            every dimension spans [-3, 3], the low-variance tail as much as the first ones
+  standard  per-dimension z-score: s = std_i, centre = mean_i (also whitens)
+  global    one scale for all dimensions, s = √(mean_i Var_i), centre = mean_i: α̂ keeps the
+            spectrum's decay, so squared error in α̂ is squared error in DWT coefficients
+
 A dimension with zero range (constant over the training rows) is given the range
 [α − ½, α + ½], so it normalises to 0 and denormalises back to the constant.
 """
@@ -18,6 +27,9 @@ from torch import Tensor
 Array = np.ndarray | Tensor
 
 
+NORMALIZATIONS = ("minmax", "standard", "global")
+
+
 @dataclass
 class AlphaNormalizer:
     """α_min, α_max: (d,) float64 arrays."""
@@ -26,12 +38,19 @@ class AlphaNormalizer:
     alpha_max: np.ndarray
 
     @classmethod
-    def fit(cls, alpha: np.ndarray, eps: float = 1e-12) -> "AlphaNormalizer":
-        """Statistics of training rows α: (n, d)."""
+    def fit(cls, alpha: np.ndarray, eps: float = 1e-12, kind: str = "minmax") -> "AlphaNormalizer":
+        """Statistics of training rows α: (n, d) for one of NORMALIZATIONS."""
         alpha = np.asarray(alpha, dtype=np.float64)
         if alpha.ndim != 2 or alpha.shape[0] < 1:
             raise ValueError(f"need training features of shape (n >= 1, d), got {alpha.shape}")
-        lo, hi = alpha.min(axis=0), alpha.max(axis=0)
+        if kind == "minmax":
+            lo, hi = alpha.min(axis=0), alpha.max(axis=0)
+        elif kind in ("standard", "global"):
+            mean, std = alpha.mean(axis=0), alpha.std(axis=0)
+            scale = std if kind == "standard" else np.full_like(std, np.sqrt(np.mean(std**2)))
+            lo, hi = mean - 3 * scale, mean + 3 * scale
+        else:
+            raise ValueError(f"alpha_normalization must be one of {NORMALIZATIONS}, got {kind!r}")
         flat = (hi - lo) <= eps * max(1.0, float(np.abs(alpha).max()))
         lo = np.where(flat, lo - 0.5, lo)
         hi = np.where(flat, hi + 0.5, hi)
@@ -61,4 +80,4 @@ def _like(stat: np.ndarray, x: Array) -> Array:
     return stat
 
 
-__all__ = ["AlphaNormalizer"]
+__all__ = ["AlphaNormalizer", "NORMALIZATIONS"]

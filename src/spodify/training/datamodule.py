@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, TensorDataset
 
-from spodify.diffusion.normalize import AlphaNormalizer
+from spodify.diffusion.normalize import NORMALIZATIONS, AlphaNormalizer
 from spodify.spectral_basis import SpectralArtifact
 
 
@@ -137,6 +137,7 @@ class SpectralDataModule(pl.LightningDataModule):
         val_batch_size: int = 1024,
         progress: bool = True,
         train_rows: str = "fit",
+        alpha_normalization: str = "minmax",
     ) -> None:
         super().__init__()
         if artifact_dir is None and (data_cfg is None or encoder_cfg is None):
@@ -148,6 +149,9 @@ class SpectralDataModule(pl.LightningDataModule):
         if train_rows not in TRAIN_ROWS:
             raise ValueError(f"train_rows must be one of {TRAIN_ROWS}, got {train_rows!r}")
         self.train_rows = train_rows
+        if alpha_normalization not in NORMALIZATIONS:
+            raise ValueError(f"alpha_normalization must be one of {NORMALIZATIONS}, got {alpha_normalization!r}")
+        self.alpha_normalization = alpha_normalization
         self.artifact: Optional[SpectralArtifact] = None
 
     # --------------------------------------------------------------------- Lightning hooks
@@ -171,7 +175,7 @@ class SpectralDataModule(pl.LightningDataModule):
                 f"({len(self.artifact.ids)} shapes fitted): choose d <= {self.artifact.rank} or fit more shapes"
             )
         alpha, _ = self.artifact.training_rows(self.d, include_projected=self.train_rows == "all")
-        self.normalizer = AlphaNormalizer.fit(alpha)
+        self.normalizer = AlphaNormalizer.fit(alpha, kind=self.alpha_normalization)
         train = torch.as_tensor(self.normalizer.normalize(alpha), dtype=torch.float32)
         held_out = self.artifact.heldout_features[: self.artifact.num_heldout, : self.d]  # never a training row
         val = torch.as_tensor(self.normalizer.normalize(held_out), dtype=torch.float32)

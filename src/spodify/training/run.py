@@ -117,6 +117,7 @@ def build(cfg: DictConfig, run_dir: Path, logger: bool = True):
         num_workers=cfg.num_workers,
         seed=cfg.seed,
         train_rows=cfg.train_rows,
+        alpha_normalization=cfg.alpha_normalization,
     )
     module = SpoDifyModule(cfg)
     if cfg.get("compile"):
