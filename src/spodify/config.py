@@ -256,3 +256,188 @@ __all__ = [
     "register_configs",
     "MISSING",
 ]
+
+
+# --------------------------------------------------------------------- start-up validation
+
+DATA_SOURCES = ("procedural", "folder", "shapenet", "modelnet")
+SELECT_MODES = ("all", "random", "cluster")
+MODELNET_SPLITS = ("train", "test", "all")
+BASIS_MODES = ("closed_form", "materialize")
+EMBEDDINGS = ("fourier", "positional")
+GENERATE_MODES = ("sample", "interpolate", "reconstruct")
+INTERPOLATE_SPACES = ("latent", "alpha")
+MESH_FORMATS = ("obj", "ply", "stl", "off", "glb")
+NORMALIZATIONS = ("unit_cube", "unit_sphere")
+MIN_RESOLUTION = 8  # below this the one-level low-pass block is a handful of voxels
+
+
+class ConfigError(ValueError):
+    """A composed config with values no run can use; the message lists every bad key."""
+
+
+def _get(cfg: Any, dotted: str) -> Any:
+    node = cfg
+    for part in dotted.split("."):
+        if node is None:
+            return None
+        node = node.get(part) if hasattr(node, "get") else getattr(node, part, None)
+    return node
+
+
+class _Checks:
+    def __init__(self, cfg: Any) -> None:
+        self.cfg, self.problems = cfg, []
+
+    def has(self, key: str) -> bool:
+        head, _, last = key.rpartition(".")
+        node = _get(self.cfg, head) if head else self.cfg
+        if node is None:
+            return False
+        try:
+            return last in node
+        except TypeError:
+            return hasattr(node, last)
+
+    def choice(self, key: str, allowed: Any) -> None:
+        if self.has(key):
+            v = _get(self.cfg, key)
+            v = getattr(v, "value", v)  # enums
+            if v not in tuple(allowed):
+                self.problems.append(f"{key}={v!r} is not one of: {', '.join(map(str, allowed))}")
+
+    def number(self, key: str, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+               hi_open: bool = False, optional: bool = False, integer: bool = False) -> None:
+        if not self.has(key):
+            return
+        v = _get(self.cfg, key)
+        if v is None and optional:
+            return
+        kind = "an integer" if integer else "a number"
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not float(v).is_integer()):
+            self.problems.append(f"{key}={v!r} must be {kind}")
+            return
+        bad = (lo is not None and (v <= lo if lo_open else v < lo)) or (hi is not None and (v >= hi if hi_open else v > hi))
+        if bad:
+            left = "(" if lo_open else "["
+            right = ")" if hi_open else "]"
+            rng = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
+            self.problems.append(f"{key}={v!r} is outside the allowed range {rng}")
+
+
+def _check_data(c: _Checks) -> None:
+    c.choice("data.source", DATA_SOURCES)
+    if _get(c.cfg, "data.source") == "procedural":
+        from spodify.data.procedural import FAMILIES
+
+        c.choice("data.family", FAMILIES)
+        c.number("data.num_shapes", 1, integer=True)
+    c.choice("data.select", SELECT_MODES)
+    if _get(c.cfg, "data.select") in ("random", "cluster"):
+        c.number("data.select_n", 1, integer=True)
+    c.choice("data.split", MODELNET_SPLITS)
+    c.number("data.heldout_fraction", 0.0, 1.0, hi_open=True)
+    c.number("data.max_shapes", 1, optional=True, integer=True)
+
+
+def _check_encoder(c: _Checks) -> None:
+    import pywt
+
+    from spodify.limiter import LIMITERS
+
+    c.number("encoder.resolution", MIN_RESOLUTION, integer=True)
+    c.number("encoder.pad", 0.0, 0.5, hi_open=True)
+    c.choice("encoder.limiter", LIMITERS)
+    c.number("encoder.tanh_scale", 0.0, lo_open=True)
+    c.number("encoder.clip_value", 0.0, lo_open=True)
+    c.choice("encoder.wavelet", pywt.wavelist(kind="discrete"))
+    # the decoder's inverse DWT (spodify.wavelet.idwt_lowpass_torch) has no periodic modes
+    c.choice("encoder.wavelet_mode", [m for m in pywt.Modes.modes if m not in ("periodic", "periodization")])
+    c.number("encoder.max_rank", 1, integer=True)
+    c.number("encoder.workers", 0, integer=True)
+
+
+def _check_sampler(c: _Checks) -> None:
+    c.number("sampler.num_steps", 1, integer=True)
+    c.number("sampler.sigma_min", 0.0, lo_open=True)
+    c.number("sampler.sigma_max", 0.0, lo_open=True)
+    lo, hi = _get(c.cfg, "sampler.sigma_min"), _get(c.cfg, "sampler.sigma_max")
+    if isinstance(lo, (int, float)) and isinstance(hi, (int, float)) and 0 < hi <= lo:
+        c.problems.append(f"sampler.sigma_max={hi!r} must exceed sampler.sigma_min={lo!r}")
+    c.number("sampler.rho", 0.0, lo_open=True)
+    c.number("sampler.S_churn", 0.0)
+    c.number("sampler.S_noise", 0.0)
+
+
+def _check_train(c: _Checks) -> None:
+    c.number("d", 1, integer=True)
+    c.number("batch_size", 1, integer=True)
+    c.number("num_workers", 0, integer=True)
+    c.number("model.width", 1, integer=True)
+    c.number("model.depth", 1, integer=True)
+    c.number("model.emb_dim", 1, integer=True)
+    c.number("model.mlp_ratio", 0.0, lo_open=True)
+    c.number("model.dropout", 0.0, 1.0, hi_open=True)
+    c.choice("model.embedding", EMBEDDINGS)
+    c.number("loss.lambda", 0.0, 1.0)
+    c.choice("loss.basis_mode", BASIS_MODES)
+    c.number("loss.P_std", 0.0, lo_open=True)
+    c.number("optim.lr", 0.0, lo_open=True)
+    c.number("optim.weight_decay", 0.0)
+    c.number("optim.warmup_steps", 0, integer=True)
+    c.number("optim.grad_clip", 0.0, optional=True)
+    c.number("ema.decay", 0.0, 1.0, hi_open=True)
+    c.number("ema.update_every", 1, integer=True)
+    c.number("monitor.log_every_n_steps", 1, integer=True)
+    c.number("monitor.preview_every_n_steps", 0, integer=True)
+    c.number("monitor.num_preview_samples", 1, integer=True)
+    c.number("monitor.preview_sampler_steps", 1, integer=True)
+    c.number("monitor.sigma_bins", 1, integer=True)
+    c.number("checkpoint_every_n_steps", 1, integer=True)
+
+
+def _check_generate(c: _Checks) -> None:
+    c.choice("mode", GENERATE_MODES)
+    c.number("d", 1, integer=True)
+    c.number("num_samples", 1, integer=True)
+    c.number("batch_size", 1, integer=True)
+    c.number("max_shapes", 1, optional=True, integer=True)
+    c.number("interpolate_steps", 2, integer=True)
+    c.choice("interpolate_space", INTERPOLATE_SPACES)
+    c.choice("mesh_format", MESH_FORMATS)
+    c.number("gallery_max", 0, integer=True)
+
+
+def validate_config(cfg: Any, kind: str) -> None:
+    """Check a composed config before any work; raise ConfigError naming each bad key.
+
+    kind: "train" (TrainConfig), "generate" (GenerateConfig) or "evaluate"
+    (spodify.evaluation.EvaluateConfig). Every choice is checked against its allowed
+    values and every size or setting against its range, so a typo such as
+    encoder.limiter=tanhh or d=0 fails at once, not after encoding a data set.
+    Keys missing from `cfg` are skipped (a partial config from a test or a script).
+    """
+    c = _Checks(cfg)
+    if kind == "train":
+        _check_train(c)
+        if not _get(cfg, "artifact_dir"):
+            _check_data(c)
+            _check_encoder(c)
+        _check_sampler(c)
+    elif kind == "generate":
+        _check_generate(c)
+        if _get(cfg, "mode") == "reconstruct":  # the basis is built from data + encoder, inputs= or not
+            _check_data(c)
+            _check_encoder(c)
+        else:
+            _check_sampler(c)
+    elif kind == "evaluate":
+        c.choice("normalization", NORMALIZATIONS)
+        c.number("n_points", 1, integer=True)
+        c.number("num_samples", 1, optional=True, integer=True)
+        c.number("max_references", 1, optional=True, integer=True)
+        c.number("novelty_train", 0, optional=True, integer=True)
+    else:
+        raise ValueError(f"validate_config: kind must be train, generate or evaluate, got {kind!r}")
+    if c.problems:
+        raise ConfigError(f"invalid {kind} config:\n  " + "\n  ".join(c.problems))

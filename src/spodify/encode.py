@@ -186,6 +186,24 @@ def encode_sources(
     return report
 
 
+def report_left_out(failures: Sequence[dict], total: int, label: str, limit: int = 50) -> str:
+    """Print (and return) which shapes are not in the artifact and why; '' when none were left out.
+
+    Called on every run that uses an artifact, built now or reused, so a rerun names the
+    same dropped files as the first run (known failures are not recomputed, but still listed).
+    """
+    if not failures:
+        return ""
+    lines = [f"[encode] {label}: {total - len(failures)} of {total} shapes encoded, {len(failures)} left out:"]
+    for rec in list(failures)[:limit]:
+        lines.append(f"  {rec.get('source') or rec.get('id')}: {rec.get('reason')}")
+    if len(failures) > limit:
+        lines.append(f"  … and {len(failures) - limit} more (every one is listed in the artifact's report.json)")
+    text = "\n".join(lines)
+    print(text)
+    return text
+
+
 def split_ids(ids: Sequence[str], heldout_fraction: float, seed: int) -> tuple[list[str], list[str]]:
     """Deterministic (fit candidates, held out) split of ids; order follows `ids`."""
     if not 0.0 <= heldout_fraction < 1.0:
@@ -292,6 +310,7 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
     store = store_for(encoder_cfg, cache_dir)
     report = encode_sources(sources, store, workers=encoder_cfg.workers, progress=progress, client=lazy)
     ok = [s.id for s in sources if s.id in report.keys]
+    report_left_out(report.failures, len(sources), f"data '{data_cfg.name}'")
     if not ok:
         raise RuntimeError(f"no shape of data '{data_cfg.name}' could be encoded; first failures: {report.failures[:3]}")
     candidates, heldout = split_ids(ok, data_cfg.heldout_fraction, data_cfg.seed)

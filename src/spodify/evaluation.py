@@ -318,6 +318,9 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
 
 def evaluate(cfg: EvaluateConfig) -> Any:
     """Dispatch on which of run_dir / samples+references / sweep_dir is given."""
+    from spodify.config import validate_config
+
+    validate_config(cfg, "evaluate")
     if cfg.sweep_dir:
         return evaluate_sweep(cfg, evaluate_run)
     if cfg.run_dir:

@@ -272,6 +272,9 @@ def interpolate(
 
 def run_generate(cfg) -> Path:
     """generate.py: dispatch on cfg.mode; returns the output directory."""
+    from spodify.config import validate_config
+
+    validate_config(cfg, "generate")
     mode = cfg.mode
     if mode == "reconstruct":
         from spodify.reconstruction import run_reconstruct

@@ -136,6 +136,7 @@ class SpectralDataModule(pl.LightningDataModule):
             raise ValueError("SpectralDataModule needs artifact_dir, or data_cfg and encoder_cfg to build one")
         self.d, self.batch_size, self.val_batch_size = int(d), int(batch_size), int(val_batch_size)
         self.artifact_dir = Path(artifact_dir) if artifact_dir is not None else None
+        self._artifact_given = artifact_dir is not None  # else prepare_artifact reports what it left out
         self.data_cfg, self.encoder_cfg, self.cache_dir = data_cfg, encoder_cfg, cache_dir
         self.on_device, self.num_workers, self.seed, self.progress = on_device, num_workers, seed, progress
         self.artifact: Optional[SpectralArtifact] = None
@@ -155,6 +156,12 @@ class SpectralDataModule(pl.LightningDataModule):
         if self.artifact_dir is None:  # another process ran prepare_data: the artifact is cached by then
             self.prepare_data()
         self.artifact = SpectralArtifact.load(self.artifact_dir)
+        if self._artifact_given:
+            from spodify.encode import report_left_out
+
+            meta, failures = self.artifact.meta, self.artifact.meta.get("failures", [])
+            total = int(meta.get("num_fit", 0)) + int(meta.get("num_heldout", 0)) + int(meta.get("num_unselected", 0)) + len(failures)
+            report_left_out(failures, total, f"artifact {self.artifact_dir}")
         if self.d > self.artifact.rank:
             raise ValueError(
                 f"d={self.d} exceeds the rank {self.artifact.rank} of the artifact at {self.artifact_dir} "

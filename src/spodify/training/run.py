@@ -143,6 +143,9 @@ def build(cfg: DictConfig, run_dir: Path, logger: bool = True):
 
 def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict[str, Any]:
     """Fit one configuration; returns (and writes) run.json's contents."""
+    from spodify.config import validate_config
+
+    validate_config(cfg, "train")  # before the run directory, the artifact or the model exist
     run_dir = Path(run_dir) if run_dir is not None else run_dir_of(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     if cfg.get("num_threads"):

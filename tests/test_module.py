@@ -1,0 +1,117 @@
+"""SpoDifyModule's per-step mechanics: the EMA update and gradient clipping, called as Lightning calls them."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from spodify.config import TrainConfig
+from spodify.training.module import SpoDifyModule
+
+
+def _module(**over) -> SpoDifyModule:
+    cfg = OmegaConf.structured(TrainConfig)
+    cfg.d = 6
+    cfg.model = OmegaConf.merge(cfg.model, {"width": 16, "depth": 2, "emb_dim": 8})
+    for k, v in over.items():
+        OmegaConf.update(cfg, k, v, merge=False)
+    return SpoDifyModule(cfg)
+
+
+def _fill(net: torch.nn.Module, value: float) -> None:
+    with torch.no_grad():
+        for p in net.parameters():
+            p.fill_(value)
+
+
+@pytest.mark.parametrize(
+    "decay, every, warmup, expected",
+    [
+        (0.9, 1, False, 0.1),  # θ_ema ← 0.9·0 + 0.1·1
+        (0.9, 2, False, 1 - 0.81),  # every 2 steps with decay² (t = 0 is an update step)
+        (0.9, 1, True, 0.9),  # warm-up at t = 0: β = min(0.9, 1/10) = 0.1
+        (0.5, 1, False, 0.5),
+    ],
+)
+def test_ema_update_is_beta_old_plus_one_minus_beta_new(decay, every, warmup, expected):
+    m = _module(**{"ema.decay": decay, "ema.update_every": every, "ema.warmup": warmup})
+    _fill(m.net, 1.0)
+    _fill(m.net_ema, 0.0)
+    m._update_ema()
+    for (name, p), q in zip(m.net_ema.named_parameters(), m.net.parameters()):
+        torch.testing.assert_close(p, torch.full_like(p, expected), msg=name)
+        assert torch.all(q == 1.0)  # the trained weights are not touched
+    m._update_ema()  # a second update at the same t moves the EMA again toward θ
+    first = next(m.net_ema.parameters()).flatten()[0].item()
+    assert first == pytest.approx(1 - (1 - expected) ** 2, rel=1e-6)
+
+
+def test_ema_is_the_sampling_network_and_starts_as_a_copy():
+    m = _module()
+    assert m.denoiser is m.net_ema
+    for p, q in zip(m.net_ema.parameters(), m.net.parameters()):
+        assert torch.equal(p, q) and not p.requires_grad
+    plain = _module(**{"ema.enabled": False})
+    assert plain.net_ema is None and plain.denoiser is plain.net
+    plain._update_ema()  # no EMA: nothing to do, no error
+
+
+def _with_grads(m: SpoDifyModule, seed: int = 0) -> list[torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    for p in m.net.parameters():
+        p.grad = torch.randn(p.shape, generator=g) * 3.0
+    return [p.grad.clone() for p in m.net.parameters()]
+
+
+@pytest.mark.parametrize("max_norm", [0.5, 1e6])
+def test_gradient_clipping_scales_gradients_in_place(max_norm):
+    """Unfused AdamW: configure_gradient_clipping divides every gradient by max(1, ‖g‖/max_norm)."""
+    m = _module(**{"optim.grad_clip": max_norm})
+    grads = _with_grads(m)
+    norm = torch.linalg.vector_norm(torch.stack([g.norm() for g in grads]))
+    assert norm > 1.0
+    opt = torch.optim.AdamW(m.net.parameters(), lr=1e-3, fused=False)
+    m.configure_gradient_clipping(opt)
+    factor = min(1.0, max_norm / float(norm))
+    for p, g in zip(m.net.parameters(), grads):
+        torch.testing.assert_close(p.grad, g * factor)
+    after = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in m.net.parameters()]))
+    assert float(after) == pytest.approx(min(float(norm), max_norm), rel=1e-5)
+
+
+def test_gradient_clipping_folded_into_fused_adamw_equals_clip_grad_norm():
+    """Fused AdamW: the module's hook (grad_scale) gives the step of clip_grad_norm_ + AdamW.
+
+    eps = 1 makes the step depend on the gradient's scale (Adam's first step is otherwise
+    nearly sign(g)), so a clipping that does nothing gives a different step."""
+    m = _module(**{"optim.grad_clip": 0.5})
+    ref, raw = copy.deepcopy(m.net), copy.deepcopy(m.net)
+    grads = _with_grads(m)
+    for net in (ref, raw):
+        for p, g in zip(net.parameters(), grads):
+            p.grad = g.clone()
+    norm = float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])))
+    opt = torch.optim.AdamW(m.net.parameters(), lr=1e-2, eps=1.0, fused=True)
+    m.configure_gradient_clipping(opt)
+    assert float(opt.grad_scale) == pytest.approx(norm / 0.5, rel=1e-5)  # rides on the fused kernel
+    opt.step()
+    torch.nn.utils.clip_grad_norm_(ref.parameters(), 0.5)
+    torch.optim.AdamW(ref.parameters(), lr=1e-2, eps=1.0, fused=False).step()
+    torch.optim.AdamW(raw.parameters(), lr=1e-2, eps=1.0, fused=False).step()
+    for p, q, r in zip(m.net.parameters(), ref.parameters(), raw.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-7)
+    assert not all(torch.allclose(q, r, rtol=1e-5, atol=1e-7) for q, r in zip(ref.parameters(), raw.parameters()))
+
+
+def test_gradient_clip_val_overrides_and_zero_disables():
+    m = _module(**{"optim.grad_clip": 0.0})
+    grads = _with_grads(m)
+    m.configure_gradient_clipping(torch.optim.AdamW(m.net.parameters(), fused=False))
+    for p, g in zip(m.net.parameters(), grads):
+        assert torch.equal(p.grad, g)  # grad_clip 0: no clipping
+    m.configure_gradient_clipping(torch.optim.AdamW(m.net.parameters(), fused=False), gradient_clip_val=0.25)
+    after = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in m.net.parameters()]))
+    assert float(after) == pytest.approx(0.25, rel=1e-5)
