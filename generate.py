@@ -9,13 +9,14 @@
 import hydra
 from omegaconf import DictConfig
 
-from spodify.config import register_configs
+from spodify.config import register_configs, validate_config
 
 register_configs()
 
 
 @hydra.main(version_base=None, config_path="conf", config_name="generate")
 def main(cfg: DictConfig) -> None:
+    validate_config(cfg, "generate")  # a bad key fails here, before torch and Lightning are imported
     from spodify.generation import run_generate
 
     run_generate(cfg)

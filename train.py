@@ -13,13 +13,14 @@ Writes <run dir>/checkpoints/last.ckpt, tensorboard/, previews/ and run.json.
 import hydra
 from omegaconf import DictConfig
 
-from spodify.config import register_configs
+from spodify.config import register_configs, validate_config
 
 register_configs()
 
 
 @hydra.main(version_base=None, config_path="conf", config_name="train")
 def main(cfg: DictConfig) -> None:
+    validate_config(cfg, "train")  # a bad key fails here, before torch and Lightning are imported
     from spodify.training.run import train
 
     train(cfg)

@@ -17,6 +17,7 @@ mesh_format: obj
 gallery_max: 16
 device: auto
 max_shapes: null          # mode=reconstruct: at most this many shapes per split
+n_points: 100000          # mode=reconstruct: surface samples per mesh for the Chamfer distance
 interpolate_ids: []       # two shape ids or indices into the artifact's fit shapes; default [0, 1]
 interpolate_steps: 8
 interpolate_space: latent # latent (PF-ODE inversion + slerp) | alpha (linear in α)

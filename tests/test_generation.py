@@ -56,7 +56,8 @@ def test_training_preview_decodes_renders_and_logs(run):
     assert "preview/samples" in tags["images"]
     assert "preview/mesh_0_VERTEX" in tags["tensors"] and "preview/mesh_0_FACE" in tags["tensors"]
     (chamfer,) = ea.Scalars("preview/chamfer_nn")
-    assert chamfer.step == 120 and 0 < chamfer.value < 0.5
+    # decoded R = 16 tables against the held-out ones: 1e-3…1e-2 (the exact value: tests/test_callbacks.py)
+    assert chamfer.step == 120 and 1e-4 < chamfer.value < 5e-2
     assert ea.Scalars("preview/valid_fraction")[0].value > 0
 
 
@@ -131,11 +132,23 @@ def test_interpolate_alpha_and_latent(run, tmp_path):
         resolve_shape(art, "no-such-shape")
 
 
-def test_slerp_endpoints():
+def test_slerp_is_spherical_not_linear():
     z0, z1 = torch.randn(16, dtype=torch.float64), torch.randn(16, dtype=torch.float64)
-    zs = slerp(z0, z1, torch.linspace(0, 1, 5, dtype=torch.float64))
+    t = torch.linspace(0, 1, 5, dtype=torch.float64)
+    zs = slerp(z0, z1, t)
     torch.testing.assert_close(zs[0], z0)
     torch.testing.assert_close(zs[-1], z1)
+    # orthogonal, equal norms: the closed form cos(πt/2) e0 + sin(πt/2) e1, on the circle
+    e0 = torch.zeros(16, dtype=torch.float64)
+    e1 = torch.zeros(16, dtype=torch.float64)
+    e0[0], e1[1] = 2.0, 2.0
+    torch.testing.assert_close(slerp(e0, e1, t), torch.cos(torch.pi * t / 2)[:, None] * e0 + torch.sin(torch.pi * t / 2)[:, None] * e1)
+    assert torch.allclose(slerp(e0, e1, t).norm(dim=1), torch.full((5,), 2.0, dtype=torch.float64))
+    # in general the angle to z0 grows linearly in t: ∠(z0, slerp(t)) = t ω
+    cos = lambda a, b: torch.dot(a, b) / (a.norm() * b.norm())  # noqa: E731
+    omega = torch.arccos(cos(z0, z1))
+    for k, tk in enumerate(t):
+        assert float(torch.arccos(torch.clamp(cos(z0, zs[k]), -1, 1))) == pytest.approx(float(tk * omega), abs=1e-6)
 
 
 def test_reconstruct_mode_delegates(monkeypatch, tmp_path):

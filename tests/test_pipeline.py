@@ -26,6 +26,43 @@ def real(tmp_path_factory):
     return SpectralArtifact.load(prepare_artifact(data, enc, base / "cache", progress=False)), base
 
 
+def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
+    from scipy.spatial import cKDTree
+
+    da, _ = cKDTree(b).query(a)
+    db, _ = cKDTree(a).query(b)
+    return float(np.mean(da**2) + np.mean(db**2))
+
+
+def _metrics_by_hand(run_dir, art, n_points: int, seed: int = 0) -> dict:
+    """MMD ×10³, COV %, 1-NNA % of a run's samples against the artifact's held-out source shapes."""
+    import trimesh
+
+    from spodify.config import DataConfig
+    from spodify.data.sources import list_sources
+    from spodify.evaluation import pointclouds
+
+    gen = json.loads((run_dir / "samples" / "generation.json").read_text())
+    files = gen["meshes"][: len(art.heldout_ids)]
+    samples = [trimesh.load(run_dir / "samples" / f, force="mesh", process=False) if f else None for f in files]
+    data = DataConfig(**{k: v for k, v in art.meta["data"].items() if k in DataConfig.__dataclass_fields__})
+    by_id = {s.id: s for s in list_sources(data)}
+    refs = [by_id[i].load() for i in art.heldout_ids]  # the shapes the model never fitted
+    S, _ = pointclouds(samples, n_points, seed, "unit_cube", "s")
+    R, _ = pointclouds(refs, n_points, seed + 1_000_003, "unit_cube", "r")
+    S, R = S.astype(np.float64), R.astype(np.float64)
+    D_sr = np.array([[_chamfer(s, r) for r in R] for s in S])
+    D_ss = np.array([[_chamfer(a, b) if i != j else np.inf for j, b in enumerate(S)] for i, a in enumerate(S)])
+    D_rr = np.array([[_chamfer(a, b) if i != j else np.inf for j, b in enumerate(R)] for i, a in enumerate(R)])
+    correct = 0
+    for i in range(len(S)):  # a sample is right when its nearest other cloud is a sample
+        correct += D_ss[i].min() < D_sr[i].min()
+    for j in range(len(R)):
+        correct += D_rr[j].min() < D_sr[:, j].min()
+    return {"mmd_cd": 1e3 * D_sr.min(axis=0).mean(), "cov_cd": 100.0 * len(set(D_sr.argmin(axis=1))) / len(R),
+            "nna_cd": 100.0 * correct / (len(S) + len(R))}
+
+
 def test_basis_loss_shortcut_on_real_artifact(real):
     art, _ = real
     for d in (8, art.rank):
@@ -45,7 +82,11 @@ def test_train_then_evaluate_a_run(real):
     train(cfg, run_dir=run_dir)
     result = evaluate(EvaluateConfig(run_dir=str(run_dir), n_points=256, progress=False, device="cpu"))
     assert result["num_references"] == len(art.heldout_ids) == 6
-    assert result["num_samples"] == 6 and 0.0 <= result["cov_cd"] <= 100.0 and 0.0 <= result["nna_cd"] <= 100.0
+    assert result["num_samples"] == 6
+    # the metrics against the held-out shapes, recomputed another way (brute-force Chamfer, the formulas by hand)
+    ref = _metrics_by_hand(run_dir, art, n_points=256)
+    assert result["mmd_cd"] == pytest.approx(ref["mmd_cd"], rel=1e-4)
+    assert result["cov_cd"] == pytest.approx(ref["cov_cd"]) and result["nna_cd"] == pytest.approx(ref["nna_cd"])
     assert np.isfinite(result["mmd_cd"]) and result["representation_dim"] == 8
     assert result["it_per_s"] > 0 and result["compression_rate"] == pytest.approx(8 / 24**3)
     assert result["train_peak_memory_mb"] > 0 and result["inference_s_per_object"] > 0

@@ -220,6 +220,7 @@ class GenerateConfig:
     d: int = 512
     inputs: Optional[str] = None
     max_shapes: Optional[int] = None  # mode=reconstruct: at most this many shapes per split (None: all)
+    n_points: int = 100_000  # mode=reconstruct: surface samples per mesh for the Chamfer distance
     interpolate_ids: list[str] = field(default_factory=list)
     interpolate_steps: int = 8
     interpolate_space: str = "latent"
@@ -402,6 +403,7 @@ def _check_generate(c: _Checks) -> None:
     c.number("num_samples", 1, integer=True)
     c.number("batch_size", 1, integer=True)
     c.number("max_shapes", 1, optional=True, integer=True)
+    c.number("n_points", 1, integer=True)
     c.number("interpolate_steps", 2, integer=True)
     c.choice("interpolate_space", INTERPOLATE_SPACES)
     c.choice("mesh_format", MESH_FORMATS)

@@ -127,22 +127,23 @@ def run_reconstruct(cfg) -> Path:
     out_dir = Path(cfg.out_dir or "reconstructions")
     out_dir.mkdir(parents=True, exist_ok=True)
     fmt = cfg.mesh_format
+    n_points = int(cfg.get("n_points", 100_000) if hasattr(cfg, "get") else getattr(cfg, "n_points", 100_000))
     if cfg.inputs:
-        rows = reconstruct_sources(_input_sources(cfg.inputs), artifact, d, out_dir, split="inputs", mesh_format=fmt)
+        rows = reconstruct_sources(_input_sources(cfg.inputs), artifact, d, out_dir, split="inputs", mesh_format=fmt, n_points=n_points)
     else:
         by_id = {s.id: s for s in list_sources(cfg.data)}
         fit_alpha = dict(zip(artifact.ids, artifact.features))
         ho_alpha = dict(zip(artifact.heldout_ids, artifact.heldout_features))
         k = cfg.get("max_shapes") if hasattr(cfg, "get") else getattr(cfg, "max_shapes", None)
-        rows = reconstruct_sources([by_id[i] for i in artifact.ids[:k]], artifact, d, out_dir, fit_alpha, "fit", fmt)
-        rows += reconstruct_sources([by_id[i] for i in artifact.heldout_ids[:k]], artifact, d, out_dir, ho_alpha, "heldout", fmt)
+        rows = reconstruct_sources([by_id[i] for i in artifact.ids[:k]], artifact, d, out_dir, fit_alpha, "fit", fmt, n_points)
+        rows += reconstruct_sources([by_id[i] for i in artifact.heldout_ids[:k]], artifact, d, out_dir, ho_alpha, "heldout", fmt, n_points)
     splits = sorted({r["split"] for r in rows})
     result = {
         "artifact": str(art_dir),
         "d": d,
         "rank": artifact.rank,
         "resolution": artifact.meta["resolution"],
-        "n_points": 100000,
+        "n_points": n_points,
         "iou_points": 32768,
         "chamfer_definition": "PointFlow: mean squared NN distance both ways, summed; source scaled to the unit box",
         "summary": {s: _summary([r for r in rows if r["split"] == s]) for s in splits},

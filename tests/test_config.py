@@ -1,0 +1,172 @@
+"""Composing the configs as a user does (data=…, encoder=…, experiments), and start-up validation:
+every bad choice or range fails before any work, naming the key and what is allowed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import trimesh
+from hydra import compose, initialize_config_dir
+from hydra.core.config_store import ConfigStore
+
+from spodify.config import ConfigError, register_configs, validate_config
+from spodify.data.sources import list_sources
+from spodify.evaluation import EvaluateConfig
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+
+
+def _compose(name: str, *overrides: str):
+    register_configs()
+    ConfigStore.instance().store(name="evaluate_schema", node=EvaluateConfig)
+    with initialize_config_dir(config_dir=str(CONF), version_base=None):
+        return compose(name, overrides=list(overrides))
+
+
+@pytest.mark.parametrize("name", ["train", "generate", "evaluate"])
+def test_defaults_are_valid(name):
+    validate_config(_compose(name), name)
+
+
+@pytest.mark.parametrize("experiment", ["ablation_d", "ablation_loss", "ablation_limiter", "cpu_schedule"])
+def test_experiments_are_valid(experiment):
+    validate_config(_compose("train", f"+experiment={experiment}"), "train")
+
+
+def test_data_airplanes_and_encoder_paper_compose():
+    cfg = _compose("train", "data=airplanes", "encoder=paper")
+    assert (cfg.data.source, cfg.data.family, cfg.data.name) == ("procedural", "airplanes", "airplanes")
+    assert cfg.encoder.resolution == 256  # the paper's R; the rest is the default encoder
+    default = _compose("train").encoder
+    assert {k: v for k, v in cfg.encoder.items() if k != "resolution"} == {k: v for k, v in default.items() if k != "resolution"}
+    validate_config(cfg, "train")
+    assert [s.id for s in list_sources(_compose("train", "data=airplanes", "data.num_shapes=3").data)] == [
+        "airplanes_00000", "airplanes_00001", "airplanes_00002"]
+
+
+def _box(path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    trimesh.creation.box().export(path)
+
+
+def test_data_shapenet_modelnet_folder_compose_and_list(tmp_path):
+    sn = tmp_path / "shapenet"
+    _box(sn / "03001627" / "m1" / "model.obj")  # v1 layout
+    _box(sn / "03001627" / "m2" / "models" / "model_normalized.obj")  # v2 layout
+    _box(sn / "02691156" / "p1" / "model.obj")
+    cfg = _compose("train", "data=shapenet", f"data.root={sn}", "data.categories=[03001627]")
+    validate_config(cfg, "train")
+    assert [s.id for s in list_sources(cfg.data)] == ["03001627_m1", "03001627_m2"]
+
+    mn = tmp_path / "modelnet"
+    for split in ("train", "test"):
+        _box(mn / "chair" / split / f"chair_{split}.off")
+    _box(mn / "desk" / "train" / "desk_1.off")
+    cfg = _compose("train", "data=modelnet", f"data.root={mn}", "data.split=train")
+    validate_config(cfg, "train")
+    assert [s.id for s in list_sources(cfg.data)] == ["chair_train", "desk_1"]
+    assert [s.id for s in list_sources(_compose("train", "data=modelnet", f"data.root={mn}", "data.categories=[chair]").data)] == [
+        "chair_train_chair_train", "chair_test_chair_test"]
+
+    _box(tmp_path / "folder" / "a" / "x.obj")
+    _box(tmp_path / "folder" / "b" / "x.glb")
+    cfg = _compose("train", "data=folder", f"data.root={tmp_path / 'folder'}")
+    validate_config(cfg, "train")
+    assert [s.id for s in list_sources(cfg.data)] == ["a__x", "b__x"]  # duplicate stems get their paths
+
+
+BAD_TRAIN = [
+    (["encoder.limiter=tanhh"], "encoder.limiter='tanhh' is not one of: tanh, clip, none"),
+    (["encoder.wavelet=coif99"], "encoder.wavelet='coif99' is not one of: "),
+    (["encoder.wavelet_mode=periodization"], "encoder.wavelet_mode='periodization' is not one of: zero, constant, symmetric"),
+    (["encoder.resolution=4"], "encoder.resolution=4 is outside the allowed range [8, inf]"),
+    (["encoder.tanh_scale=0"], "encoder.tanh_scale=0 is outside the allowed range (0.0, inf]"),
+    (["encoder.pad=0.5"], "encoder.pad=0.5 is outside the allowed range [0.0, 0.5)"),
+    (["encoder.max_rank=0"], "encoder.max_rank=0 is outside"),
+    (["data.source=foldr"], "data.source='foldr' is not one of: procedural, folder, shapenet, modelnet"),
+    (["data.family=boats"], "data.family='boats' is not one of: chairs, airplanes"),
+    (["data.select=best"], "data.select='best' is not one of: all, random, cluster"),
+    (["data.select=random"], "data.select_n=None must be an integer"),
+    (["data.heldout_fraction=1.0"], "data.heldout_fraction=1.0 is outside the allowed range [0.0, 1.0)"),
+    (["data.num_shapes=0"], "data.num_shapes=0 is outside"),
+    (["d=0"], "d=0 is outside the allowed range [1, inf]"),
+    (["model.width=-3"], "model.width=-3 is outside the allowed range [1, inf]"),
+    (["model.depth=0"], "model.depth=0 is outside"),
+    (["model.emb_dim=0"], "model.emb_dim=0 is outside"),
+    (["model.dropout=1.0"], "model.dropout=1.0 is outside the allowed range [0.0, 1.0)"),
+    (["model.embedding=sinus"], "model.embedding='sinus' is not one of: fourier, positional"),
+    (["batch_size=0"], "batch_size=0 is outside"),
+    (["loss.lambda=1.5"], "loss.lambda=1.5 is outside the allowed range [0.0, 1.0]"),
+    (["loss.basis_mode=exact"], "loss.basis_mode='exact' is not one of: closed_form, materialize"),
+    (["ema.decay=1.0"], "ema.decay=1.0 is outside the allowed range [0.0, 1.0)"),
+    (["optim.lr=0"], "optim.lr=0 is outside"),
+    (["sampler.num_steps=0"], "sampler.num_steps=0 is outside the allowed range [1, inf]"),
+    (["sampler.sigma_min=0"], "sampler.sigma_min=0 is outside"),
+    (["sampler.sigma_max=0.001"], "sampler.sigma_max=0.001 must exceed sampler.sigma_min=0.002"),
+    (["sampler.rho=-1"], "sampler.rho=-1 is outside"),
+]
+
+
+@pytest.mark.parametrize("overrides, message", BAD_TRAIN, ids=[o[0] for o, _ in BAD_TRAIN])
+def test_bad_train_settings_are_named(overrides, message):
+    with pytest.raises(ConfigError) as err:
+        validate_config(_compose("train", *overrides), "train")
+    assert message in str(err.value)
+    assert str(err.value).count("\n") == 1  # exactly this one problem
+
+
+def test_every_problem_is_listed_at_once():
+    with pytest.raises(ConfigError) as err:
+        validate_config(_compose("train", "d=0", "encoder.limiter=tanhh", "model.width=-3"), "train")
+    lines = str(err.value).splitlines()
+    assert lines[0] == "invalid train config:" and len(lines) == 4
+
+
+def test_artifact_dir_skips_the_data_and_encoder_checks():
+    validate_config(_compose("train", "artifact_dir=/some/artifact", "encoder.limiter=tanhh"), "train")
+
+
+BAD_GENERATE = [
+    (["mode=sampl"], "mode='sampl' is not one of: sample, interpolate, reconstruct"),
+    (["num_samples=0"], "num_samples=0 is outside"),
+    (["interpolate_steps=1"], "interpolate_steps=1 is outside the allowed range [2, inf]"),
+    (["interpolate_space=beta"], "interpolate_space='beta' is not one of: latent, alpha"),
+    (["mesh_format=fbx"], "mesh_format='fbx' is not one of: obj, ply, stl, off, glb"),
+    (["sampler.num_steps=0"], "sampler.num_steps=0 is outside"),
+    (["mode=reconstruct", "encoder.limiter=tanhh"], "encoder.limiter='tanhh' is not one of"),
+    (["mode=reconstruct", "d=0"], "d=0 is outside"),
+    (["mode=reconstruct", "n_points=0"], "n_points=0 is outside"),
+    (["mode=reconstruct", "inputs=/x", "data.select=best"], "data.select='best' is not one of"),
+]
+
+
+@pytest.mark.parametrize("overrides, message", BAD_GENERATE, ids=[" ".join(o) for o, _ in BAD_GENERATE])
+def test_bad_generate_settings_are_named(overrides, message):
+    with pytest.raises(ConfigError, match="invalid generate config") as err:
+        validate_config(_compose("generate", *overrides), "generate")
+    assert message in str(err.value)
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["normalization=unit_ball"], "normalization='unit_ball' is not one of: unit_cube, unit_sphere"),
+    (["n_points=0"], "n_points=0 is outside"),
+    (["max_references=0"], "max_references=0 is outside"),
+])
+def test_bad_evaluate_settings_are_named(overrides, message):
+    with pytest.raises(ConfigError) as err:
+        validate_config(_compose("evaluate", *overrides), "evaluate")
+    assert message in str(err.value)
+    with pytest.raises(ConfigError, match="normalization"):  # the dataclass evaluate.py builds is checked too
+        from spodify.evaluation import evaluate
+
+        evaluate(EvaluateConfig(samples="a", references="b", normalization="unit_ball"))
+
+
+def test_train_stops_before_any_work(tmp_path):
+    from spodify.training.run import train
+
+    cfg = _compose("train", "encoder.limiter=tanhh", f"paths.cache_dir={tmp_path / 'cache'}")
+    with pytest.raises(ConfigError, match="encoder.limiter"):
+        train(cfg, run_dir=tmp_path / "run")
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "run").exists()
