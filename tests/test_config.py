@@ -81,7 +81,7 @@ BAD_TRAIN = [
     (["encoder.wavelet=coif99"], "encoder.wavelet='coif99' is not one of: "),
     (["encoder.wavelet_mode=periodization"], "encoder.wavelet_mode='periodization' is not one of: zero, constant, symmetric"),
     (["encoder.resolution=4"], "encoder.resolution=4 is outside the allowed range [8, inf]"),
-    (["encoder.tanh_scale=0"], "encoder.tanh_scale=0 is outside the allowed range (0.0, inf]"),
+    (["encoder.tanh_scale=0"], "encoder.tanh_scale=0.0 is outside the allowed range (0.0, inf]"),
     (["encoder.pad=0.5"], "encoder.pad=0.5 is outside the allowed range [0.0, 0.5)"),
     (["encoder.max_rank=0"], "encoder.max_rank=0 is outside"),
     (["data.source=foldr"], "data.source='foldr' is not one of: procedural, folder, shapenet, modelnet"),
@@ -100,11 +100,11 @@ BAD_TRAIN = [
     (["loss.lambda=1.5"], "loss.lambda=1.5 is outside the allowed range [0.0, 1.0]"),
     (["loss.basis_mode=exact"], "loss.basis_mode='exact' is not one of: closed_form, materialize"),
     (["ema.decay=1.0"], "ema.decay=1.0 is outside the allowed range [0.0, 1.0)"),
-    (["optim.lr=0"], "optim.lr=0 is outside"),
+    (["optim.lr=0"], "optim.lr=0.0 is outside"),
     (["sampler.num_steps=0"], "sampler.num_steps=0 is outside the allowed range [1, inf]"),
-    (["sampler.sigma_min=0"], "sampler.sigma_min=0 is outside"),
+    (["sampler.sigma_min=0"], "sampler.sigma_min=0.0 is outside"),
     (["sampler.sigma_max=0.001"], "sampler.sigma_max=0.001 must exceed sampler.sigma_min=0.002"),
-    (["sampler.rho=-1"], "sampler.rho=-1 is outside"),
+    (["sampler.rho=-1"], "sampler.rho=-1.0 is outside"),
 ]
 
 

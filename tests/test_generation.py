@@ -82,12 +82,20 @@ def test_sample_mode_writes_meshes_gallery_and_timings(run, tmp_path):
     alpha = np.load(out / "alpha.npy")
     assert alpha.shape == (5, 8) and np.isfinite(alpha).all()
     written = [m for m in res["meshes"] if m]
-    assert res["num_valid"] == len(written) >= 1
+    # the meshes written are exactly the decodable ones among the saved α (decoded again here)
+    from spodify.decode import decode_features
+
+    again = decode_features(alpha, run["art"], progress=False)
+    assert [m is not None for m in again] == [bool(f) for f in res["meshes"]]
+    assert res["num_valid"] == len(written) == sum(m is not None for m in again) and len(written) >= 1
     assert written[0] == "sample_0000.obj" or written[0].startswith("sample_")
     import trimesh
 
     mesh = trimesh.load(out / written[0], force="mesh")
     assert len(mesh.faces) > 0 and np.all(np.abs(mesh.vertices) <= 0.5 + 1e-6)
+    first = next(m for m in again if m is not None)
+    assert len(mesh.faces) == len(first.faces)
+    np.testing.assert_allclose(np.sort(mesh.vertices, axis=0), np.sort(first.vertices, axis=0), atol=1e-5)
     if res["gallery"]:
         assert (out / "gallery.png").stat().st_size > 0
 
@@ -144,8 +152,10 @@ def test_slerp_is_spherical_not_linear():
     e0[0], e1[1] = 2.0, 2.0
     torch.testing.assert_close(slerp(e0, e1, t), torch.cos(torch.pi * t / 2)[:, None] * e0 + torch.sin(torch.pi * t / 2)[:, None] * e1)
     assert torch.allclose(slerp(e0, e1, t).norm(dim=1), torch.full((5,), 2.0, dtype=torch.float64))
-    # in general the angle to z0 grows linearly in t: ∠(z0, slerp(t)) = t ω
+    # equal norms in general position: the angle to z0 grows linearly in t, ∠(z0, slerp(t)) = t ω
     cos = lambda a, b: torch.dot(a, b) / (a.norm() * b.norm())  # noqa: E731
+    z1 = z1 * (z0.norm() / z1.norm())
+    zs = slerp(z0, z1, t)
     omega = torch.arccos(cos(z0, z1))
     for k, tk in enumerate(t):
         assert float(torch.arccos(torch.clamp(cos(z0, zs[k]), -1, 1))) == pytest.approx(float(tk * omega), abs=1e-6)
