@@ -149,7 +149,7 @@ def test_evaluate_sweep_regenerate(sweep, tmp_path):
     assert header[0] == "d" and "mmd_cd" in header and len(lines) == 3
     assert [line.split(",")[0] for line in lines[1:]] == ["2", "4"]
     rows = json.loads((sweep / "sweep_metrics.json").read_text())
-    assert [r["num_references"] for r in rows] == [2, 2] and [r["d"] for r in rows] == ["2", "4"]
+    assert [r["num_references"] for r in rows] == [2, 2] and [str(r["d"]) for r in rows] == ["2", "4"]
     assert all("novelty_median" not in r for r in rows)  # novelty_train=0 reached every run
     assert stamp is None or gen.stat().st_mtime_ns != stamp  # sampled again
     md = (sweep / "sweep_metrics.md").read_text().splitlines()
