@@ -126,8 +126,9 @@ def test_train_sweep_writes_runs(sweep):
 
 def test_evaluate_run_dir_max_references_unit_sphere(sweep):
     run_dir = sweep / "d4"
-    run("evaluate.py", f"run_dir={run_dir}", "n_points=256", "device=cpu", "max_references=2", "novelty_train=4",
-        "normalization=unit_sphere", f"hydra.run.dir={run_dir / 'log_eval'}")
+    p = run("evaluate.py", f"run_dir={run_dir}", "n_points=256", "device=cpu", "max_references=2", "novelty_train=4",
+            "normalization=unit_sphere", f"hydra.run.dir={run_dir / 'log_eval'}")
+    assert "sheet.obj" in p.stdout and "garbage.stl" in p.stdout  # a run's artifact names what it left out
     m = json.loads((run_dir / "eval" / "metrics.json").read_text())
     assert m["num_references"] == 2 and m["num_samples"] == 2 and m["d"] == 4
     assert m["protocol"]["normalization"] == "unit_sphere" and m["protocol"]["n_points"] == 256

@@ -204,6 +204,14 @@ def report_left_out(failures: Sequence[dict], total: int, label: str, limit: int
     return text
 
 
+def report_artifact_left_out(artifact: SpectralArtifact) -> str:
+    """`report_left_out` for an existing artifact, from the failures its build recorded in meta.json."""
+    meta = artifact.meta
+    failures = meta.get("failures", [])
+    total = sum(int(meta.get(k, 0)) for k in ("num_fit", "num_heldout", "num_unselected")) + len(failures)
+    return report_left_out(failures, total, f"artifact {artifact.root}")
+
+
 def split_ids(ids: Sequence[str], heldout_fraction: float, seed: int) -> tuple[list[str], list[str]]:
     """Deterministic (fit candidates, held out) split of ids; order follows `ids`."""
     if not 0.0 <= heldout_fraction < 1.0:

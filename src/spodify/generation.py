@@ -66,6 +66,9 @@ def load_artifact_for(info: dict, artifact_dir: Optional[str | Path] = None, ckp
         path = Path(prepare_artifact(c.data, c.encoder, c.paths.cache_dir))
     artifact = SpectralArtifact.load(path)
     check_artifact_hash(info, path, artifact.content_hash, ckpt_path)
+    from spodify.encode import report_artifact_left_out
+
+    report_artifact_left_out(artifact)  # the shapes this run never saw, and why
     return artifact
 
 

@@ -157,11 +157,9 @@ class SpectralDataModule(pl.LightningDataModule):
             self.prepare_data()
         self.artifact = SpectralArtifact.load(self.artifact_dir)
         if self._artifact_given:
-            from spodify.encode import report_left_out
+            from spodify.encode import report_artifact_left_out
 
-            meta, failures = self.artifact.meta, self.artifact.meta.get("failures", [])
-            total = int(meta.get("num_fit", 0)) + int(meta.get("num_heldout", 0)) + int(meta.get("num_unselected", 0)) + len(failures)
-            report_left_out(failures, total, f"artifact {self.artifact_dir}")
+            report_artifact_left_out(self.artifact)
         if self.d > self.artifact.rank:
             raise ValueError(
                 f"d={self.d} exceeds the rank {self.artifact.rank} of the artifact at {self.artifact_dir} "
