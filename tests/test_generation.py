@@ -56,7 +56,8 @@ def test_training_preview_decodes_renders_and_logs(run):
     assert "preview/samples" in tags["images"]
     assert "preview/mesh_0_VERTEX" in tags["tensors"] and "preview/mesh_0_FACE" in tags["tensors"]
     (chamfer,) = ea.Scalars("preview/chamfer_nn")
-    assert chamfer.step == 120 and 0 < chamfer.value < 0.5
+    # decoded R = 16 tables against the held-out ones: 1e-3…1e-2 (the exact value: tests/test_callbacks.py)
+    assert chamfer.step == 120 and 1e-4 < chamfer.value < 5e-2
     assert ea.Scalars("preview/valid_fraction")[0].value > 0
 
 
@@ -81,12 +82,20 @@ def test_sample_mode_writes_meshes_gallery_and_timings(run, tmp_path):
     alpha = np.load(out / "alpha.npy")
     assert alpha.shape == (5, 8) and np.isfinite(alpha).all()
     written = [m for m in res["meshes"] if m]
-    assert res["num_valid"] == len(written) >= 1
+    # the meshes written are exactly the decodable ones among the saved α (decoded again here)
+    from spodify.decode import decode_features
+
+    again = decode_features(alpha, run["art"], progress=False)
+    assert [m is not None for m in again] == [bool(f) for f in res["meshes"]]
+    assert res["num_valid"] == len(written) == sum(m is not None for m in again) and len(written) >= 1
     assert written[0] == "sample_0000.obj" or written[0].startswith("sample_")
     import trimesh
 
     mesh = trimesh.load(out / written[0], force="mesh")
     assert len(mesh.faces) > 0 and np.all(np.abs(mesh.vertices) <= 0.5 + 1e-6)
+    first = next(m for m in again if m is not None)
+    assert len(mesh.faces) == len(first.faces)
+    np.testing.assert_allclose(np.sort(mesh.vertices, axis=0), np.sort(first.vertices, axis=0), atol=1e-5)
     if res["gallery"]:
         assert (out / "gallery.png").stat().st_size > 0
 
@@ -131,11 +140,25 @@ def test_interpolate_alpha_and_latent(run, tmp_path):
         resolve_shape(art, "no-such-shape")
 
 
-def test_slerp_endpoints():
+def test_slerp_is_spherical_not_linear():
     z0, z1 = torch.randn(16, dtype=torch.float64), torch.randn(16, dtype=torch.float64)
-    zs = slerp(z0, z1, torch.linspace(0, 1, 5, dtype=torch.float64))
+    t = torch.linspace(0, 1, 5, dtype=torch.float64)
+    zs = slerp(z0, z1, t)
     torch.testing.assert_close(zs[0], z0)
     torch.testing.assert_close(zs[-1], z1)
+    # orthogonal, equal norms: the closed form cos(πt/2) e0 + sin(πt/2) e1, on the circle
+    e0 = torch.zeros(16, dtype=torch.float64)
+    e1 = torch.zeros(16, dtype=torch.float64)
+    e0[0], e1[1] = 2.0, 2.0
+    torch.testing.assert_close(slerp(e0, e1, t), torch.cos(torch.pi * t / 2)[:, None] * e0 + torch.sin(torch.pi * t / 2)[:, None] * e1)
+    assert torch.allclose(slerp(e0, e1, t).norm(dim=1), torch.full((5,), 2.0, dtype=torch.float64))
+    # equal norms in general position: the angle to z0 grows linearly in t, ∠(z0, slerp(t)) = t ω
+    cos = lambda a, b: torch.dot(a, b) / (a.norm() * b.norm())  # noqa: E731
+    z1 = z1 * (z0.norm() / z1.norm())
+    zs = slerp(z0, z1, t)
+    omega = torch.arccos(cos(z0, z1))
+    for k, tk in enumerate(t):
+        assert float(torch.arccos(torch.clamp(cos(z0, zs[k]), -1, 1))) == pytest.approx(float(tk * omega), abs=1e-6)
 
 
 def test_reconstruct_mode_delegates(monkeypatch, tmp_path):
