@@ -63,3 +63,4 @@ def test_training_rows_never_include_the_heldout(tmp_path) -> None:
     a, ids = art.training_rows(2, include_projected=True)
     assert ids == ["f0", "f1", "f2", "u0"]
     np.testing.assert_array_equal(a[-1], [3.0, 3.0])
+

@@ -91,6 +91,8 @@ BAD_TRAIN = [
     (["data.heldout_fraction=1.0"], "data.heldout_fraction=1.0 is outside the allowed range [0.0, 1.0)"),
     (["data.num_shapes=0"], "data.num_shapes=0 is outside"),
     (["d=0"], "d=0 is outside the allowed range [1, inf]"),
+    (["train_rows=every"], "train_rows='every' is not one of: fit, all"),
+    (["alpha_normalization=zscore"], "alpha_normalization='zscore' is not one of: minmax, standard, global"),
     (["model.width=-3"], "model.width=-3 is outside the allowed range [1, inf]"),
     (["model.depth=0"], "model.depth=0 is outside"),
     (["model.emb_dim=0"], "model.emb_dim=0 is outside"),
@@ -129,6 +131,7 @@ def test_artifact_dir_skips_the_data_and_encoder_checks():
 
 BAD_GENERATE = [
     (["mode=sampl"], "mode='sampl' is not one of: sample, interpolate, reconstruct"),
+    (["baseline=gauss"], "baseline='gauss' is not one of: None, oracle, gaussian"),
     (["num_samples=0"], "num_samples=0 is outside"),
     (["interpolate_steps=1"], "interpolate_steps=1 is outside the allowed range [2, inf]"),
     (["interpolate_space=beta"], "interpolate_space='beta' is not one of: latent, alpha"),

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-BASELINES = ("oracle", "gaussian")
+from spodify.config import BASELINES
 
 
 @dataclass

@@ -274,6 +274,10 @@ MODELNET_SPLITS = ("train", "test", "all")
 BASIS_MODES = ("closed_form", "materialize")
 EMBEDDINGS = ("fourier", "positional")
 GENERATE_MODES = ("sample", "interpolate", "reconstruct")
+TRAIN_ROWS = ("fit", "all")  # SpectralDataModule(train_rows=…): the fit shapes | every shape not held out
+ALPHA_NORMALIZATIONS = ("minmax", "standard", "global")  # spodify.diffusion.normalize
+BASELINES = ("oracle", "gaussian")  # spodify.baselines
+BASELINE_GENERATORS = (None, *BASELINES)  # generate.py baseline=…
 INTERPOLATE_SPACES = ("latent", "alpha")
 MESH_FORMATS = ("obj", "ply", "stl", "off", "glb")
 NORMALIZATIONS = ("unit_cube", "unit_sphere")
@@ -379,6 +383,8 @@ def _check_sampler(c: _Checks) -> None:
 
 def _check_train(c: _Checks) -> None:
     c.number("d", 1, integer=True)
+    c.choice("train_rows", TRAIN_ROWS)
+    c.choice("alpha_normalization", ALPHA_NORMALIZATIONS)
     c.number("batch_size", 1, integer=True)
     c.number("num_workers", 0, integer=True)
     c.number("model.width", 1, integer=True)
@@ -406,6 +412,7 @@ def _check_train(c: _Checks) -> None:
 
 def _check_generate(c: _Checks) -> None:
     c.choice("mode", GENERATE_MODES)
+    c.choice("baseline", BASELINE_GENERATORS)
     c.number("d", 1, integer=True)
     c.number("num_samples", 1, integer=True)
     c.number("batch_size", 1, integer=True)

@@ -24,10 +24,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from spodify.config import ALPHA_NORMALIZATIONS
+
 Array = np.ndarray | Tensor
 
 
-NORMALIZATIONS = ("minmax", "standard", "global")
+NORMALIZATIONS = ALPHA_NORMALIZATIONS
 
 
 @dataclass

@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, TensorDataset
 
+from spodify.config import TRAIN_ROWS
 from spodify.diffusion.normalize import NORMALIZATIONS, AlphaNormalizer
 from spodify.spectral_basis import SpectralArtifact
 
@@ -106,9 +107,6 @@ class DeviceBatches:
                 order = self._order(epoch, p)
             self._position = (epoch, j + 1)
             yield self.data.index_select(0, order[k * self.batch_size : (k + 1) * self.batch_size])
-
-
-TRAIN_ROWS = ("fit", "all")  # the basis's fit shapes | every shape not held out (fit + projected unselected)
 
 
 class SpectralDataModule(pl.LightningDataModule):
