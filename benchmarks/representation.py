@@ -12,6 +12,11 @@ and report, beside the field's statistics:
   g range       1st–99th percentile of g over the grid (k = 1 is nearly affine: about [−0.7, −0.3])
 
     python benchmarks/representation.py --shapes 60 --k 1 4 8 16 --resolutions 64
+
+With --truncations, also the oracle through the SVD basis of the default artifact (1000 chairs,
+64³): 100 random training chairs decoded from their first d features, for each d given:
+
+    python benchmarks/representation.py --shapes 0 --truncations 128 256 512 900
 """
 
 from __future__ import annotations
@@ -56,12 +61,33 @@ def measure(R: int, k: float, n: int) -> dict:
             "s_per_shape": (time.perf_counter() - t0) / n}
 
 
+def truncation_table(ds: list[int], n: int = 100, seed: int = 0) -> None:
+    """Single-component and floater shares of n training chairs decoded from d features."""
+    from spodify.config import DataConfig
+    from spodify.decode import decode_features
+    from spodify.encode import prepare_artifact
+    from spodify.metrics import mesh_quality
+    from spodify.spectral_basis import SpectralArtifact
+
+    art = SpectralArtifact.load(prepare_artifact(DataConfig(), EncoderConfig(), ".cache"))
+    rows = np.random.default_rng(seed).choice(len(art.features), n, replace=False)
+    print("| d | single component % | with floaters % |\n|---|---|---|")
+    for d in ds:
+        q = mesh_quality(decode_features(art.features[rows, : art.check_d(d)], art, progress=False))
+        print(f"| {d} | {q['single_component']:.0f} | {q['with_floaters']:.0f} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--shapes", type=int, default=60)
     ap.add_argument("--k", type=float, nargs="+", default=[1.0, 4.0, 8.0, 16.0])
     ap.add_argument("--resolutions", type=int, nargs="+", default=[64])
+    ap.add_argument("--truncations", type=int, nargs="*", default=[])
     args = ap.parse_args()
+    if args.truncations:
+        truncation_table(args.truncations)
+    if not args.shapes:
+        return
     print("| R | k | shapes | single % | floaters % | CD ×10³ | g sat. % | g range (1–99 %) | s/shape |")
     print("|---|---|---|---|---|---|---|---|---|")
     for R in args.resolutions:
