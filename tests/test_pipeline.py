@@ -71,7 +71,7 @@ def test_basis_loss_shortcut_on_real_artifact(real):
         assert closed > 0
 
 
-def test_train_then_evaluate_a_run(real):
+def test_train_then_evaluate_a_run(real, monkeypatch):
     art, base = real
     cfg = OmegaConf.structured(TrainConfig)
     cfg.artifact_dir, cfg.d, cfg.batch_size = str(art.root), 8, 8
@@ -110,6 +110,17 @@ def test_train_then_evaluate_a_run(real):
         result["novelty_median"] / result["heldout_novelty_median"])
     nov = json.loads((run_dir / "eval" / "novelty.json").read_text())
     assert len(nov["heldout_distances"]) == 6
+    # a second run on the same artifact, d and references (a λ sweep) reuses the baselines' scores
+    import spodify.baselines
+
+    def no_recompute(*a, **k):
+        raise AssertionError("baselines scored twice for the same artifact, d and references")
+
+    monkeypatch.setattr(spodify.baselines, "baseline_alpha", no_recompute)
+    again = evaluate(EvaluateConfig(run_dir=str(run_dir), n_points=256, progress=False, device="cpu", out_dir=str(base / "eval_again")))
+    assert again["baselines"] == result["baselines"]
+    assert json.loads((base / "eval_again" / "baselines" / "oracle" / "metrics.json").read_text())["mmd_cd"] == pytest.approx(
+        result["baselines"]["oracle"]["mmd_cd"])
 
 
 def test_train_rows_all_adds_the_projected_shapes_never_the_heldout(real):

@@ -342,11 +342,21 @@ def evaluate_baselines(artifact, train_alpha: np.ndarray, refs, train, n: int, o
 
     rows = {}
     for kind in BASELINES:
-        alpha = baseline_alpha(kind, train_alpha, n, seed=cfg.seed)
-        meshes = decode_features(alpha, artifact, progress=cfg.progress)
-        r = evaluate_sets(meshes, refs, out / "baselines" / kind, train, cfg, {"generator": kind, "d": int(train_alpha.shape[1])})
-        rows[kind] = {k: v for k, v in r.items() if k != "protocol"}
+        # the runs of a λ sweep share artifact, d and references: score each baseline once per process
+        key = (kind, artifact.content_hash, train_alpha.shape, float(train_alpha.sum()), n, cfg.seed, cfg.n_points,
+               cfg.normalization, len(refs), 0 if train is None else len(train))
+        if key not in _BASELINE_ROWS:
+            alpha = baseline_alpha(kind, train_alpha, n, seed=cfg.seed)
+            meshes = decode_features(alpha, artifact, progress=cfg.progress)
+            r = evaluate_sets(meshes, refs, out / "baselines" / kind, train, cfg, {"generator": kind, "d": int(train_alpha.shape[1])})
+            _BASELINE_ROWS[key] = {k: v for k, v in r.items() if k != "protocol"}
+        else:
+            atomic_write_json(out / "baselines" / kind / "metrics.json", _BASELINE_ROWS[key])
+        rows[kind] = _BASELINE_ROWS[key]
     return rows
+
+
+_BASELINE_ROWS: dict[tuple, dict] = {}
 
 
 def evaluate(cfg: EvaluateConfig) -> Any:
