@@ -40,7 +40,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 CGAL_TARBALL = Path("/usr/share/doc/libcgal-dev/data.tar.gz")
-CGAL_MEMBER = "data/meshes/fandisk_large.off"
 
 
 def rss_mb() -> float:
@@ -66,7 +65,12 @@ def current_rss_mb() -> float:
 
 def cgal_fandisk(cache: Path) -> Path:
     """fandisk_large.off from CGAL's data set, extracted once into `cache`."""
-    out = cache / "fandisk_large.off"
+    return cgal_mesh("fandisk_large", cache)
+
+
+def cgal_mesh(name: str, cache: Path) -> Path:
+    """data/meshes/<name>.off from CGAL's data set, extracted once into `cache`."""
+    out = cache / f"{name}.off"
     if out.exists():
         return out
     cache.mkdir(parents=True, exist_ok=True)
@@ -88,7 +92,7 @@ def cgal_fandisk(cache: Path) -> Path:
                     raise FileNotFoundError("no CGAL data.tar.gz in libcgal-demo")
                 tarball = found[0]
     with tarfile.open(tarball) as tar:
-        member = tar.getmember(CGAL_MEMBER)
+        member = tar.getmember(f"data/meshes/{name}.off")
         member.name = out.name
         tar.extract(member, cache, filter="data")
     return out
@@ -99,7 +103,7 @@ def load_mesh(name: str, cache: Path):
     the memory of) mesh generation."""
     import numpy as np
 
-    npz = cache / f"{name}-normalised.npz"
+    npz = cache / f"{name.replace('/', '-').replace(':', '-')}-normalised.npz"
     if npz.exists():
         d = np.load(npz)
         return d["v"], d["f"]
@@ -115,8 +119,12 @@ def _make_mesh(name: str, cache: Path):
 
     from spodify.normalize import normalization_transform
 
+    if "/" in name:  # a damaged CGAL mesh, "<cgal name>/<case>" (spodify.data.wild)
+        return _wild(name, cache).vertices_normalised
     if name == "fandisk_large":
         m = trimesh.load(cgal_fandisk(cache), process=False, force="mesh")
+    elif name.startswith("cgal:"):
+        m = trimesh.load(cgal_mesh(name[5:], cache), process=False, force="mesh")
     elif name == "chair":
         from spodify.data.procedural import generate_shape
 
@@ -125,6 +133,37 @@ def _make_mesh(name: str, cache: Path):
         raise ValueError(f"unknown mesh {name!r}")
     t = normalization_transform(m.vertices, 0.05)
     return np.ascontiguousarray(t.apply(m.vertices)), np.ascontiguousarray(np.asarray(m.faces, dtype=np.int64))
+
+
+def _wild(name: str, cache: Path):
+    """The damaged mesh "<cgal name>/<case>", normalised, with its true inside at any R
+    (the union of the clean solids' insides, same normalisation)."""
+    import numpy as np
+    import trimesh
+
+    from spodify.data.wild import make_wild
+    from spodify.normalize import normalization_transform
+
+    base, case = name.split("/")
+    m = trimesh.load(cgal_mesh(base, cache), process=False, force="mesh")
+    w = make_wild(case, np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64))
+    t = normalization_transform(w.vertices, 0.05)
+    w.vertices_normalised = (np.ascontiguousarray(t.apply(w.vertices)), w.faces)
+    w.transform = t
+    return w
+
+
+def wild_truth(name: str, R: int, cache: Path):
+    """(R, R, R) bool: the inside of the clean original(s) of a damaged mesh."""
+    import numpy as np
+
+    from spodify.sdf import inside_grid
+
+    w = _wild(name, cache)
+    truth = np.zeros((R,) * 3, bool)
+    for sv, sf in w.solids:
+        truth |= inside_grid(w.transform.apply(sv), sf, R)
+    return truth
 
 
 # ----------------------------------------------------------------------------- one measurement (subprocess)
@@ -164,6 +203,31 @@ def worker(spec: dict) -> dict:
                 times.append(time.perf_counter() - t)
         if spec.get("save"):
             np.save(spec["save"], grid.astype(np.float32))
+    elif task == "wild":  # one damaged mesh: our SDF (sign rule), its inside test alone, pysdf; sign agreement
+        from spodify.sdf import grid_points, inside_grid, sdf_grid
+
+        truth = wild_truth(spec["mesh"], R, cache)
+        method = spec["method"]
+        base = current_rss_mb()
+        for _ in range(spec["repeats"]):
+            t = time.perf_counter()
+            if method == "pysdf":
+                import pysdf
+
+                grid = -pysdf.SDF(v.astype(np.float32), f.astype(np.uint32))(grid_points(R).astype(np.float32)).reshape(R, R, R)
+            else:
+                grid = sdf_grid(v, f, R, workers=spec.get("threads"), sign=method)
+            times.append(time.perf_counter() - t)
+        if method != "pysdf":
+            it = []
+            for _ in range(spec["repeats"]):
+                t = time.perf_counter()
+                inside_grid(v, f, R, sign=method, workers=spec.get("threads"), distance=np.abs(grid))
+                it.append(time.perf_counter() - t)
+            result["inside_seconds"] = min(it)
+        result["sign_agree"] = float(np.mean((grid < 0) == truth))
+        result["inside_share"] = float(np.mean(grid < 0))
+        result["truth_share"] = float(truth.mean())
     elif task == "dwt_store":
         from spodify.sdf import sdf_grid
         from spodify.store import CoefficientStore
@@ -329,6 +393,10 @@ def main() -> None:
     ap.add_argument("--svd-m", type=int, default=34, help="c, with m = c³ coefficients (34 for R=64, 130 for R=256)")
     ap.add_argument("--svd-rank", type=int, default=None, help="max rank (default: all)")
     ap.add_argument("--json", type=Path, help="also write all measurements here")
+    ap.add_argument("--wild", nargs="*", metavar="CGAL_MESH", help="instead: damaged copies of these CGAL meshes "
+                    "(spodify.data.wild: soup, flipped, overlap, holes, clean), ours against pysdf (default: elephant fandisk)")
+    ap.add_argument("--wild-cases", nargs="+", default=["clean", "soup", "flipped", "overlap", "holes"])
+    ap.add_argument("--wild-rules", nargs="+", default=["repaired"], help="our sign rules to time (spodify.sdf.SIGN_RULES)")
     args = ap.parse_args()
 
     if args.worker:
@@ -346,6 +414,9 @@ def main() -> None:
     print(f"# encode benchmark — {cpus} CPUs, fast SDF threads: {args.threads or cpus}, load average {os.getloadavg()[0]:.1f}")
     print(f"# python {sys.version.split()[0]}; pysdf: {'yes' if have_pysdf else 'not importable (skipped)'}")
     rows = []
+    if args.wild is not None:
+        wild_main(args, cache, have_pysdf)
+        return
     if not args.svd_only:
         work = Path(tempfile.mkdtemp(prefix="spodify-bench-"))
         try:
@@ -400,6 +471,51 @@ def main() -> None:
         else:
             print(f"| fit_spectral_basis | {args.svd_n} | {args.svd_m}³ = {args.svd_m ** 3} | {res['rank']} | {res['seconds']:.2f} | {res['rss_peak_mb']:.0f} ({res['rss_base_mb']:.0f}) |")
         rows.append({"svd": res})
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2))
+
+
+def wild_main(args, cache: Path, have_pysdf: bool) -> None:
+    """Time per mesh and sign agreement with the clean original for damaged CGAL meshes."""
+    rows = []
+    for base in args.wild or ["elephant", "fandisk"]:
+        for case in args.wild_cases:
+            mesh = f"{base}/{case}"
+            _, f = load_mesh(mesh, cache)
+            for R in args.resolutions:
+                spec = {"cache": str(cache), "mesh": mesh, "R": R, "task": "wild", "threads": args.threads}
+                row = {"mesh": base, "case": case, "faces": len(f), "R": R}
+                for rule in args.wild_rules:
+                    row[rule] = run_worker({**spec, "method": rule, "repeats": args.repeats})
+                if have_pysdf:
+                    row["pysdf"] = run_worker({**spec, "method": "pysdf", "repeats": args.slow_repeats})
+                rows.append(row)
+                print(f"  done {mesh} R={R}", file=sys.stderr, flush=True)
+    cols = args.wild_rules + (["pysdf"] if have_pysdf else [])
+    print()
+    print("| mesh | case | faces | R | " + " | ".join(f"{c} SDF s | {c} inside s | {c} signs = clean" for c in args.wild_rules)
+          + (" | pysdf s | pysdf signs = clean | pysdf / ours" if have_pysdf else "") + " |")
+    print("|" + "---|" * (4 + 3 * len(args.wild_rules) + (3 if have_pysdf else 0)))
+    for r in rows:
+        cells = []
+        for c in cols:
+            m = r.get(c, {})
+            if "error" in m:
+                cells += ["error", "–"] if c == "pysdf" else ["error", "–", "–"]
+                continue
+            cells.append(fmt(m.get("seconds")))
+            if c != "pysdf":
+                cells.append(fmt(m.get("inside_seconds")))
+            cells.append(fmt(m.get("sign_agree"), "{:.4%}"))
+        if have_pysdf and "seconds" in r.get("pysdf", {}) and "seconds" in r.get(args.wild_rules[0], {}):
+            cells.append(fmt(r["pysdf"]["seconds"] / r[args.wild_rules[0]]["seconds"], "{:.1f}×"))
+        elif have_pysdf:
+            cells.append("–")
+        print(f"| {r['mesh']} | {r['case']} | {r['faces']} | {r['R']} | " + " | ".join(cells) + " |")
+    for r in rows:
+        for c in cols:
+            if "error" in r.get(c, {}):
+                print(f"  error: {r['mesh']}/{r['case']} R={r['R']} {c}: {r[c]['error']}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
 

@@ -5,7 +5,7 @@ Arrays are flat C-order grids of R³ cells, cell centres x_i = (i + ½)/R − ½
 (−1 where unknown). `tab` is the (F, 34) float64 triangle table of `sdf._Frames`:
 s0, s1, s2, n, m0, m1, m2, e0, e1, e2 (3 each), L (3), good.
 
-Four kernels, each with a serial twin (`*_serial`) for processes that must not start
+Four distance kernels, each with a serial twin (`*_serial`) for processes that must not start
 a thread pool (forked encoder workers):
 
 * `band`: every triangle visits the cells of its bounding box grown by r, restricted
@@ -362,3 +362,190 @@ def exact_grid(tab, sph, gsph, gstart, order, D2, T, fixed, R) -> None:
 def exact_grid_serial(tab, sph, gsph, gstart, order, D2, T, fixed, R) -> None:
     for i in range(R):
         _exact_plane(tab, sph, gsph, gstart, order, D2, T, fixed, R, i)
+
+
+# --------------------------------------------------------------------------- #
+# sign: the caps' winding number where it can change the decision
+# --------------------------------------------------------------------------- #
+@nb.njit(inline="always", **_JIT)
+def _half_solid_angle(tri: np.ndarray, t: int, px: float, py: float, pz: float) -> float:
+    """atan2 of Van Oosterom–Strackee: half the signed solid angle of triangle t
+    (tri (K, 9): a, b, c) seen from p; the winding number is the sum over 2π."""
+    ax = tri[t, 0] - px
+    ay = tri[t, 1] - py
+    az = tri[t, 2] - pz
+    bx = tri[t, 3] - px
+    by = tri[t, 4] - py
+    bz = tri[t, 5] - pz
+    cx = tri[t, 6] - px
+    cy = tri[t, 7] - py
+    cz = tri[t, 8] - pz
+    la = math.sqrt(ax * ax + ay * ay + az * az)
+    lb = math.sqrt(bx * bx + by * by + bz * bz)
+    lc = math.sqrt(cx * cx + cy * cy + cz * cz)
+    det = ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)
+    den = la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (ax * cx + ay * cy + az * cz) * lb + (bx * cx + by * cy + bz * cz) * la
+    return math.atan2(det, den)
+
+
+@nb.njit(inline="always", **_JIT)
+def _decide(x: float, absolute: bool) -> bool:
+    return abs(x) > 0.5 if absolute else x > 0.5
+
+
+@nb.njit(inline="always", **_JIT)
+def _margin(x: float, absolute: bool) -> float:
+    return abs(abs(x) - 0.5) if absolute else abs(x - 0.5)
+
+
+@nb.njit(inline="always", **_JIT)
+def _group_bound(gsph, gstart, garea, g, px, py, pz, r) -> float:
+    """Bound of |w| of cap group g over the ball (p, r): count/2, or area/(4π d²) when
+    the group's bounding sphere is d > 0 away (a triangle's solid angle ≤ area/d²)."""
+    dx = px - gsph[g, 0]
+    dy = py - gsph[g, 1]
+    dz = pz - gsph[g, 2]
+    d = math.sqrt(dx * dx + dy * dy + dz * dz) - gsph[g, 3] - r
+    cap = 0.5 * (gstart[g + 1] - gstart[g])  # every triangle's |w| is below ½
+    if d <= 0.0:
+        return cap
+    return min(cap, garea[g] / (4.0 * math.pi * d * d))
+
+
+@nb.njit(inline="always", **_JIT)
+def _group_sum(tri, gstart, g, px, py, pz) -> float:
+    s = 0.0
+    for t in range(gstart[g], gstart[g + 1]):
+        s += _half_solid_angle(tri, t, px, py, pz)
+    return s
+
+
+@nb.njit(inline="always", **_JIT)
+def _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, blk, cand) -> int:
+    """One block of B³ cells: the inside decision n − w_C > ½ (or |n − w_C| > ½) where
+    the caps' winding number w_C can reach ½ (else n alone decides). Per cell, a cap
+    group within 3 of its radii ρ is summed exactly; a farther one enters as its dipole
+    a·(c − p)/(4π|c − p|³) (a its vector area) with the error bar area·ρ/(2π(|c − p| − ρ)³)
+    (the field's gradient is at most 2/|y|³); groups whose bound over the whole block
+    is below 1e-4 enter as that bound only. A cell whose decision the bars could
+    change is summed over every cap triangle. Returns the cells evaluated (cells whose
+    own bound excludes |w_C| ≥ ½ are skipped)."""
+    nbk = (R + B - 1) // B
+    bi = blk // (nbk * nbk)
+    bj = (blk // nbk) % nbk
+    bk = blk % nbk
+    h = 1.0 / R
+    X = (bi * B + 0.5 * B) * h - 0.5
+    Y = (bj * B + 0.5 * B) * h - 0.5
+    Z = (bk * B + 0.5 * B) * h - 0.5
+    rb = 0.5 * math.sqrt(3.0) * B * h
+    G = gsph.shape[0]
+    total = 0.0
+    bar0 = 0.0
+    nc = 0
+    for g in range(G):
+        b = _group_bound(gsph, gstart, garea, g, X, Y, Z, rb)
+        total += b
+        if b > 1e-4:
+            cand[nc] = g
+            nc += 1
+        else:
+            bar0 += b
+    if total < 0.49:
+        return 0  # |w_C| < ½ in the whole block: n alone decides
+    tol = 1e-9
+    inv4pi = 1.0 / (4.0 * math.pi)
+    inv2pi = 1.0 / (2.0 * math.pi)
+    count = 0
+    for i in range(bi * B, min(R, bi * B + B)):
+        px = (i + 0.5) * h - 0.5
+        for j in range(bj * B, min(R, bj * B + B)):
+            py = (j + 0.5) * h - 0.5
+            for k in range(bk * B, min(R, bk * B + B)):
+                pz = (k + 0.5) * h - 0.5
+                idx = (i * R + j) * R + k
+                ub = bar0
+                for q in range(nc):
+                    ub += _group_bound(gsph, gstart, garea, cand[q], px, py, pz, 0.0)
+                if ub < 0.49:
+                    continue  # |w_C| < ½ at this cell
+                w = 0.0
+                bar = bar0
+                for q in range(nc):
+                    g = cand[q]
+                    dx = gsph[g, 0] - px
+                    dy = gsph[g, 1] - py
+                    dz = gsph[g, 2] - pz
+                    D = math.sqrt(dx * dx + dy * dy + dz * dz)
+                    rho = gsph[g, 3]
+                    if D > 3.0 * rho:
+                        w += (gvec[g, 0] * dx + gvec[g, 1] * dy + gvec[g, 2] * dz) * inv4pi / (D * D * D)
+                        e = D - rho
+                        bar += garea[g] * rho * inv2pi / (e * e * e)
+                    else:
+                        w += _group_sum(tri, gstart, g, px, py, pz) * inv2pi
+                x = n[idx] - w
+                if _margin(x, absolute) <= bar * (1.0 + tol) + tol:
+                    s = 0.0  # the bars leave it open: every cap triangle, exactly
+                    for t in range(tri.shape[0]):
+                        s += _half_solid_angle(tri, t, px, py, pz)
+                    x = n[idx] - s * inv2pi
+                inside[idx] = _decide(x, absolute)
+                count += 1
+    return count
+
+
+@nb.njit(parallel=True, **_JIT)
+def caps_inside(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute) -> int:
+    """Correct `inside` (R³ bool, n ≥ 1 or |n| ≥ 1 on entry) for the caps: tri (K, 9)
+    cap triangles in groups g = tri[gstart[g]:gstart[g+1]] with bounding spheres gsph
+    (G, 4), areas garea (G,) and vector areas gvec (G, 3); n (R³,) the crossing count of the closed chain."""
+    nbk = (R + B - 1) // B
+    counts = np.zeros(nbk**3, np.int64)
+    for blk in nb.prange(nbk**3):
+        cand = np.empty(gsph.shape[0], np.int64)
+        counts[blk] = _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, np.int64(blk), cand)
+    return counts.sum()
+
+
+@nb.njit(**_JIT)
+def caps_inside_serial(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute) -> int:
+    nbk = (R + B - 1) // B
+    cand = np.empty(gsph.shape[0], np.int64)
+    total = 0
+    for blk in range(nbk**3):
+        total += _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, blk, cand)
+    return total
+
+
+@nb.njit(**_JIT)
+def orient_faces(nf: int, adj_start: np.ndarray, adj_face: np.ndarray, adj_flip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Consistent orientation by breadth-first search over manifold edges.
+
+    adj_start (F + 1,), adj_face, adj_flip: CSR lists of each face's neighbours across
+    an edge used by exactly two faces, and whether the two use it in the same
+    direction (then one of them must be reversed). Returns (flip (F,) bool relative to
+    the first face of its component, component label (F,) int64)."""
+    flip = np.zeros(nf, np.bool_)
+    comp = np.full(nf, -1, np.int64)
+    queue = np.empty(nf, np.int64)
+    c = 0
+    for s in range(nf):
+        if comp[s] >= 0:
+            continue
+        comp[s] = c
+        head = 0
+        tail = 1
+        queue[0] = s
+        while head < tail:
+            f = queue[head]
+            head += 1
+            for q in range(adj_start[f], adj_start[f + 1]):
+                g = adj_face[q]
+                if comp[g] < 0:
+                    comp[g] = c
+                    flip[g] = flip[f] ^ adj_flip[q]
+                    queue[tail] = g
+                    tail += 1
+        c += 1
+    return flip, comp

@@ -73,6 +73,8 @@ __all__ = [
     "sdf_grid",
     "unsigned_distance_grid",
     "inside_grid",
+    "repair_orientation",
+    "SIGN_RULES",
 ]
 
 BAND_VOXELS = 2.0  # exact distances within this many voxels of the surface
@@ -161,6 +163,7 @@ def sdf_grid(
     method: str = "fast",
     band: float = BAND_VOXELS,
     workers: int | None = None,
+    sign: str = "repaired",
 ) -> np.ndarray:
     """SDF sampled at the R³ cell centres of [-0.5, 0.5]³, float32 (R, R, R).
 
@@ -168,7 +171,9 @@ def sdf_grid(
     ``method="fast"`` (default) or ``"exact"`` (brute force through pcu, the
     reference); ``band``: voxels around the surface with exact distances (fast only);
     ``workers``: threads for the fast path (default: SPODIFY_SDF_THREADS, else
-    OMP_NUM_THREADS, else all CPUs of this process).
+    OMP_NUM_THREADS, else all CPUs of this process); ``sign``: the inside rule of the
+    fast path (`inside_grid`, `SIGN_RULES`; the exact method is always pcu's winding
+    number > ½).
     """
     R = int(resolution)
     if method == "exact":
@@ -178,7 +183,7 @@ def sdf_grid(
         raise ValueError(f"unknown SDF method {method!r}; expected 'fast' or 'exact'")
     v, f = _check_mesh(vertices, faces)
     dist = unsigned_distance_grid(v, f, R, band=band, workers=workers)
-    inside = inside_grid(v, f, R)
+    inside = inside_grid(v, f, R, sign=sign, workers=workers, distance=dist)
     np.negative(dist, out=dist, where=inside)
     return dist
 
@@ -390,15 +395,74 @@ def _udf_level(fr: "_Frames", tab: np.ndarray, sph: np.ndarray, R: int, band: fl
 # --------------------------------------------------------------------------- #
 # sign: exact generalised winding number through a closed chain
 # --------------------------------------------------------------------------- #
-def _closed_chain(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+def _merge(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices at identical positions; drop faces that then repeat a vertex.
+    Returns (V (V', 3), faces (F', 3) int64 into V)."""
+    V, inv = np.unique(v, axis=0, return_inverse=True)
+    ff = inv.reshape(-1)[f]
+    ff = ff[(ff[:, 0] != ff[:, 1]) & (ff[:, 1] != ff[:, 2]) & (ff[:, 2] != ff[:, 0])]
+    return V, ff
+
+
+def repair_orientation(V: np.ndarray, ff: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Orient every connected part consistently and outward.
+
+    Parts are connected through edges used by exactly two faces (a non-manifold edge
+    separates parts). Within a part, faces are reversed so that each such edge is
+    used once in each direction (breadth-first from the part's first face); then a
+    part whose signed volume (about its own centroid) is negative is reversed whole.
+    Returns (faces, stats): the same array object when nothing needed reversing;
+    stats = {"parts", "reversed_faces", "inconsistent_edges"} (edges left used twice
+    in one direction: a non-orientable part)."""
+    from spodify import distance_kernels as K
+
+    F, nv = len(ff), len(V)
+    E = np.stack([ff, np.roll(ff, -1, axis=1)], -1).reshape(-1, 2)
+    key = np.minimum(E[:, 0], E[:, 1]) * nv + np.maximum(E[:, 0], E[:, 1])
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    first = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    count = np.diff(np.r_[first, len(ks)])
+    pair = first[count == 2]
+    e1, e2 = order[pair], order[pair + 1]
+    same = E[e1, 0] == E[e2, 0]
+    f1, f2 = e1 // 3, e2 // 3
+    src = np.concatenate([f1, f2])
+    dst = np.concatenate([f2, f1])
+    flp = np.concatenate([same, same])
+    o = np.argsort(src, kind="stable")
+    start = np.searchsorted(src[o], np.arange(F + 1))
+    flip, comp = K.orient_faces(F, start.astype(np.int64), dst[o].astype(np.int64), flp[o])
+    fo = np.where(flip[:, None], ff[:, ::-1], ff)
+    ncomp = int(comp.max()) + 1 if F else 0
+    tri = V[fo]
+    cnt = np.bincount(comp, minlength=ncomp).astype(np.float64)
+    ref = np.stack([np.bincount(comp, tri[:, 0, a], ncomp) for a in range(3)], 1) / np.maximum(cnt, 1)[:, None]
+    a, b, c = (tri[:, i] - ref[comp] for i in range(3))
+    vol = np.bincount(comp, np.einsum("ij,ij->i", a, np.cross(b, c)), ncomp)
+    flip ^= vol[comp] < 0
+    bad = int(np.sum(same != (flip[f1] != flip[f2])))
+    stats = {"parts": ncomp, "reversed_faces": int(flip.sum()), "inconsistent_edges": bad}
+    if not flip.any():
+        return ff, stats
+    return np.where(flip[:, None], ff[:, ::-1], ff), stats
+
+
+def _closed_chain(v: np.ndarray, f: np.ndarray, repair: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
     """Merge duplicate vertices and close the mesh algebraically.
 
     Returns (V, T, ncap): vertices, triangles of S followed by `ncap` cap
     triangles such that S + caps has no boundary (every directed edge cancels).
-    Each boundary loop is capped by a fan from its vertex centroid."""
-    V, inv = np.unique(v, axis=0, return_inverse=True)
-    ff = inv.reshape(-1)[f]
-    ff = ff[(ff[:, 0] != ff[:, 1]) & (ff[:, 1] != ff[:, 2]) & (ff[:, 2] != ff[:, 0])]
+    Each boundary loop is capped by a fan from its vertex centroid. `repair`:
+    orient the parts first (`repair_orientation`)."""
+    V, ff = _merge(v, f)
+    if repair:
+        ff, _ = repair_orientation(V, ff)
+    return _close(V, ff)
+
+
+def _close(V: np.ndarray, ff: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The caps of `_closed_chain` for merged faces ff."""
     nv = len(V)
     E = np.stack([ff, np.roll(ff, -1, axis=1)], -1).reshape(-1, 2)
     lo, hi = E.min(1), E.max(1)
@@ -453,56 +517,46 @@ def _edge_cycles(src: np.ndarray, dst: np.ndarray, nv: int) -> list[np.ndarray]:
     return loops
 
 
-def _solid_angle_wn(tri: np.ndarray, p: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
-    """Exact generalised winding number of triangles tri (K, 3, 3) at points p (P, 3)."""
-    out = np.zeros(len(p))
-    step = max(1, chunk // max(1, len(tri)))
-    for a in range(0, len(p), step):
-        q = p[a : a + step, None, :]
-        A, B, C = tri[None, :, 0] - q, tri[None, :, 1] - q, tri[None, :, 2] - q
-        la, lb, lc = (np.sqrt(np.einsum("pkj,pkj->pk", X, X)) for X in (A, B, C))
-        det = np.einsum("pkj,pkj->pk", A, np.cross(B, C))
-        den = la * lb * lc + np.einsum("pkj,pkj->pk", A, B) * lc + np.einsum("pkj,pkj->pk", A, C) * lb + np.einsum("pkj,pkj->pk", B, C) * la
-        out[a : a + step] = np.arctan2(det, den).sum(1) / (2.0 * math.pi)
-    return out
-
-
-def _inside_with_caps(n: np.ndarray, caps: np.ndarray, R: int, block: int = 8) -> np.ndarray:
-    """inside ⟺ n − w_C > ½, with w_C (the caps' winding number) evaluated only in
-    blocks where the bound Σ_t min(½, area_t / (4π dist²)) does not exclude |w_C| ≥ ½."""
-    inside = n >= 1
-    B = min(block, R)
-    nb = -(-R // B)
-    h = 1.0 / R
-    cen = caps.mean(1)
-    rad = np.linalg.norm(caps - cen[:, None], axis=2).max(1)
+def _cap_groups(caps: np.ndarray, loop: np.ndarray, size: int = 16) -> tuple[np.ndarray, ...]:
+    """Cap triangles (K, 3, 3), in loop order, with their loop ids (K,), in groups of at
+    most `size` consecutive triangles of one loop (neighbours in a fan: a tight bounding
+    sphere): (triangles (K, 9), group starts (G + 1,), bounding spheres (G, 4), areas (G,),
+    vector areas (G, 3))."""
+    K_ = len(caps)
+    idx = np.arange(K_)
+    new_loop = np.r_[True, loop[1:] != loop[:-1]]
+    loop_start = np.maximum.accumulate(np.where(new_loop, idx, 0))
+    begin = new_loop | ((idx - loop_start) % size == 0)
+    gstart = np.r_[np.flatnonzero(begin), K_].astype(np.int64)
+    counts = np.diff(gstart)
+    gc = np.add.reduceat(caps.mean(1), gstart[:-1], axis=0) / counts[:, None]
+    reach = np.linalg.norm(caps - np.repeat(gc, counts, axis=0)[:, None, :], axis=2).max(1)
+    grad = np.maximum.reduceat(reach, gstart[:-1]) * (1 + 1e-9) + 1e-12
     area = 0.5 * np.linalg.norm(np.cross(caps[:, 1] - caps[:, 0], caps[:, 2] - caps[:, 0]), axis=1)
-    bc = ((np.arange(nb) + 0.5) * B * h - 0.5)
-    X = np.stack(np.meshgrid(bc, bc, bc, indexing="ij"), -1).reshape(-1, 3)
-    rb = 0.5 * math.sqrt(3.0) * B * h
-    bound = np.zeros(len(X))
-    step = max(1, (1 << 22) // max(1, len(X)))
-    for a in range(0, len(caps), step):
-        dist = np.linalg.norm(X[:, None, :] - cen[None, a : a + step], axis=2) - rad[None, a : a + step] - rb
-        with np.errstate(divide="ignore", invalid="ignore"):
-            b = np.where(dist > 0, area[None, a : a + step] / (4.0 * math.pi * np.maximum(dist, 1e-300) ** 2), 0.5)
-        bound += np.minimum(b, 0.5).sum(1)
-    flagged = np.flatnonzero(bound >= 0.49)
-    if len(flagged) == 0:
-        return inside
-    bi, bj, bk = np.unravel_index(flagged, (nb, nb, nb))
-    off = np.stack(np.meshgrid(np.arange(B), np.arange(B), np.arange(B), indexing="ij"), -1).reshape(-1, 3)
-    vox = np.concatenate([np.stack([bi, bj, bk], 1)[:, None, :] * B + off[None]], 0).reshape(-1, 3)
-    vox = vox[(vox < R).all(1)]
-    g = grid_coordinates(R)
-    p = g[vox]
-    if len(p) * len(caps) <= 3e8:
-        wc = _solid_angle_wn(caps, p)
-    else:  # very many holes: pcu's fast winding number of the cap soup
-        cv = caps.reshape(-1, 3)
-        wc = pcu.triangle_soup_fast_winding_number(cv, np.arange(len(cv)).reshape(-1, 3), p)
-    sel = (vox[:, 0], vox[:, 1], vox[:, 2])
-    inside[sel] = (n[sel] - wc) > 0.5
+    garea = np.add.reduceat(area, gstart[:-1]) * (1 + 1e-9)
+    gvec = np.add.reduceat(0.5 * np.cross(caps[:, 1] - caps[:, 0], caps[:, 2] - caps[:, 0]), gstart[:-1], axis=0)
+    return np.ascontiguousarray(caps.reshape(-1, 9)), gstart, np.concatenate([gc, grad[:, None]], 1), garea, gvec
+
+
+def _inside_with_caps(n: np.ndarray, caps: np.ndarray, loop: np.ndarray, R: int, absolute: bool = False, workers: int = 1, block: int = 8) -> np.ndarray:
+    """inside ⟺ n − w_C > ½ (``absolute``: |n − w_C| > ½), w_C the winding number of the
+    caps (K, 3, 3) of the loops `loop` (K,) (`_close` order),
+    evaluated (compiled) only in blocks of `block`³ cells where the bound
+    Σ_groups min(count/2, area / (4π dist²)) does not exclude |w_C| ≥ ½; in those, groups
+    of caps far from the block enter as an error bar, and a cell whose decision the bar
+    could change is summed over every cap (so the decision is the exact one)."""
+    from spodify import distance_kernels as K
+
+    inside = (np.abs(n) >= 1) if absolute else (n >= 1)
+    tri, gstart, gsph, garea, gvec = _cap_groups(caps, loop)
+    flat_n = np.ascontiguousarray(n.reshape(-1))
+    flat_in = inside.reshape(-1)
+    parallel = workers > 1 and R >= 64
+    if parallel:
+        import numba
+
+        numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
+    (K.caps_inside if parallel else K.caps_inside_serial)(tri, gsph, gstart, garea, gvec, flat_n, flat_in, R, min(block, R), absolute)
     return inside
 
 
@@ -581,13 +635,59 @@ def _crossing_count(V: np.ndarray, T: np.ndarray, R: int) -> np.ndarray:
     return n
 
 
-def inside_grid(vertices: np.ndarray, faces: np.ndarray, resolution: int) -> np.ndarray:
-    """Generalised winding number > ½ at the R³ cell centres, bool (R, R, R)."""
+SIGN_RULES = ("repaired", "winding", "abs", "flood")
+
+
+def inside_grid(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    resolution: int,
+    sign: str = "repaired",
+    workers: int | None = None,
+    distance: np.ndarray | None = None,
+) -> np.ndarray:
+    """Inside test at the R³ cell centres, bool (R, R, R); `sign` picks the rule
+    (docs/encoder.md "Sign"):
+
+    ``"repaired"`` (default): parts oriented consistently and outward
+    (`repair_orientation`), then the exact generalised winding number > ½. A closed,
+    consistently outward mesh is left as it is.
+    ``"winding"``: the exact generalised winding number > ½ of the faces as given.
+    ``"abs"``: its magnitude > ½.
+    ``"flood"``: outside = cells reachable from the grid's border through cells more
+    than half a voxel from the surface (6-connected); inside = the rest, the surface's
+    half-voxel band included. `distance` (R, R, R): the unsigned distance grid if
+    already computed."""
+    if sign not in SIGN_RULES:
+        raise ValueError(f"unknown sign rule {sign!r}; expected one of {SIGN_RULES}")
     v, f = _check_mesh(vertices, faces)
     R = int(resolution)
-    V, T, ncap = _closed_chain(v, f)
+    W = _workers() if workers is None else max(1, int(workers))
+    if sign == "flood":
+        if distance is None:
+            distance = unsigned_distance_grid(v, f, R, workers=W)
+        return _flood_inside(distance)
+    V, ff = _merge(v, f)
+    if sign == "repaired":
+        ff, _ = repair_orientation(V, ff)
+    V, T, ncap = _close(V, ff)
     n = _crossing_count(V, T, R)
+    absolute = sign == "abs"
     if ncap == 0:
-        return n >= 1
-    caps = V[T[len(T) - ncap :]]
-    return _inside_with_caps(n, caps, R)
+        return (np.abs(n) >= 1) if absolute else (n >= 1)
+    capT = T[len(T) - ncap :]
+    return _inside_with_caps(n, V[capT], capT[:, 2], R, absolute=absolute, workers=W)
+
+
+def _flood_inside(distance: np.ndarray) -> np.ndarray:
+    """Complement of the border-connected region of cells farther than ½ voxel from the
+    surface (6-connectivity: a step between neighbours that crosses the surface passes
+    a cell centre within ½ voxel of it, so the outside cannot leak through a closed one)."""
+    from scipy import ndimage
+
+    R = distance.shape[0]
+    free = distance > 0.5 * (1.0 + 1e-4) / R
+    label, _ = ndimage.label(free)
+    border = np.unique(np.concatenate([label[[0, -1]].ravel(), label[:, [0, -1]].ravel(), label[:, :, [0, -1]].ravel()]))
+    border = border[border > 0]
+    return ~np.isin(label, border)
