@@ -246,21 +246,96 @@ def _open_and_flipped() -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([v2, vb]), np.concatenate([f2, fb + len(v2)])
 
 
+@pytest.mark.parametrize("sign", ["winding", "abs", "repaired"])
 @pytest.mark.parametrize("make", [_sphere_with_holes, _overlapping_spheres, _open_and_flipped])
-def test_signs_equal_the_thresholded_winding_number(make) -> None:
+def test_signs_equal_the_thresholded_winding_number(make, sign) -> None:
+    """Each winding-number rule is exact: "winding" w > ½ and "abs" |w| > ½ of the faces
+    as given, "repaired" w > ½ of the faces after `repair_orientation`."""
     v, f = make()
     R = 24
     p = S.grid_points(R)
-    w = exact_winding_number(v, f, p).reshape(R, R, R)
-    inside = S.inside_grid(v, f, R)
-    clear = np.abs(w - 0.5) > 1e-6
-    assert np.array_equal(inside[clear], (w > 0.5)[clear])
-    sdf = S.sdf_grid(v, f, R)
-    assert np.array_equal((sdf < 0)[clear], (w > 0.5)[clear])
-    # and pcu's fast winding number agrees wherever it is not within its approximation of ½
-    wf = S.winding_number(v, f, p).reshape(R, R, R)
-    sure = np.abs(wf - 0.5) > 0.02
-    assert np.array_equal(inside[sure], (wf > 0.5)[sure])
+    if sign == "repaired":
+        V, ff = S._merge(*S._check_mesh(v, f))
+        ff, _ = S.repair_orientation(V, ff)
+        w = exact_winding_number(V, ff, p).reshape(R, R, R)
+    else:
+        w = exact_winding_number(v, f, p).reshape(R, R, R)
+    ref = np.abs(w) > 0.5 if sign == "abs" else w > 0.5
+    inside = S.inside_grid(v, f, R, sign=sign)
+    clear = np.abs(np.abs(w) - 0.5) > 1e-6
+    assert np.array_equal(inside[clear], ref[clear])
+    sdf = S.sdf_grid(v, f, R, sign=sign)
+    assert np.array_equal((sdf < 0)[clear], ref[clear])
+    if sign == "winding":  # pcu's fast winding number agrees wherever it is not within its approximation of ½
+        wf = S.winding_number(v, f, p).reshape(R, R, R)
+        sure = np.abs(wf - 0.5) > 0.02
+        assert np.array_equal(inside[sure], (wf > 0.5)[sure])
+
+
+def test_the_rules_differ_where_they_should() -> None:
+    """_open_and_flipped's box is inside out (w = −1 in it): "winding" leaves it out,
+    "abs" and "repaired" put it in; the open bowl is the same under all three."""
+    v, f = _open_and_flipped()
+    R = 24
+    g = S.grid_coordinates(R)
+    i = [int(np.argmin(np.abs(g - c))) for c in (0.2, 0.2, -0.3)]  # the box's centre
+    rules = {s: S.inside_grid(v, f, R, sign=s) for s in ("winding", "abs", "repaired")}
+    assert not rules["winding"][tuple(i)] and rules["abs"][tuple(i)] and rules["repaired"][tuple(i)]
+    above = g > -0.2  # the box spans z in [−0.375, −0.225]; the bowl is the rest
+    assert np.array_equal(rules["winding"][:, :, above], rules["repaired"][:, :, above])
+    assert rules["winding"][:, :, above].any()
+
+
+def test_repair_orientation_undoes_flipped_patches() -> None:
+    """A sphere cut into 12 patches with their own vertices, 4 reversed: after merging
+    and repair every face has the original's orientation, and the sign is the clean one."""
+    from spodify.data.wild import flip_parts
+
+    v, f = sphere(subdiv=3)
+    w = flip_parts(v, f, parts=12, flipped=4, seed=1)
+    V, ff = S._merge(w.vertices, w.faces)
+    assert len(V) == len(v)  # the patches' copies merge back
+    fixed, stats = S.repair_orientation(V, ff)
+    assert stats["parts"] == 1 and stats["reversed_faces"] > 0 and stats["inconsistent_edges"] == 0
+    # every face's normal points away from the sphere's centre
+    tri = V[fixed]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert np.all(np.einsum("ij,ij->i", nrm, tri.mean(1) - np.array((0.013, -0.021, 0.017))) > 0)
+    R = 24
+    np.testing.assert_array_equal(S.inside_grid(w.vertices, w.faces, R), S.inside_grid(v, f, R))
+    assert not np.array_equal(S.inside_grid(w.vertices, w.faces, R, sign="winding"), S.inside_grid(v, f, R))
+
+
+def test_repair_leaves_closed_outward_meshes_alone() -> None:
+    """The procedural shapes are closed and outward: repair returns the same faces object,
+    so their SDF is the one of the plain winding number (bit for bit)."""
+    v, f = chair()
+    V, ff = S._merge(*S._check_mesh(v, f))
+    out, stats = S.repair_orientation(V, ff)
+    assert out is ff and stats["reversed_faces"] == 0
+    np.testing.assert_array_equal(S.sdf_grid(v, f, 24), S.sdf_grid(v, f, 24, sign="winding"))
+    # a whole mesh inside out is turned outward (the sign "winding" gets wrong)
+    inv = S.sdf_grid(v, f[:, ::-1], 24)
+    np.testing.assert_array_equal(inv, S.sdf_grid(v, f, 24))
+    assert not (S.sdf_grid(v, f[:, ::-1], 24, sign="winding") < 0).any()
+
+
+def test_flood_rule_fills_the_band_and_leaks_through_holes() -> None:
+    """"flood": inside = cells not reachable from the border through cells > ½ voxel from
+    the surface. On a closed sphere it is the winding-number inside plus a ≤ ½-voxel
+    shell; through a hole wider than that band it leaks and loses the inside."""
+    v, f = sphere(subdiv=3)
+    R = 32
+    d = S.unsigned_distance_grid(v, f, R)
+    wn = S.inside_grid(v, f, R)
+    fl = S.inside_grid(v, f, R, sign="flood", distance=d)
+    assert np.all(fl[wn])  # never loses inside
+    assert np.all(d[fl & ~wn] <= 0.5 / R * (1 + 1e-3))  # only the band is added
+    np.testing.assert_array_equal(fl, S.inside_grid(v, f, R, sign="flood"))
+    hv, hf = _sphere_with_holes()
+    assert S.inside_grid(hv, hf, R, sign="flood")[wn].mean() < 0.5  # leaked: most of the inside lost
+    with pytest.raises(ValueError, match="sign rule"):
+        S.inside_grid(v, f, R, sign="parity")
 
 
 def test_holes_need_the_cap_correction() -> None:
@@ -278,7 +353,7 @@ def test_holes_need_the_cap_correction() -> None:
 def test_watertight_sign_needs_no_winding_number(monkeypatch) -> None:
     """A closed mesh takes the crossing count alone: the cap path is never entered."""
     called = []
-    monkeypatch.setattr(S, "_inside_with_caps", lambda *a: called.append(1))
+    monkeypatch.setattr(S, "_inside_with_caps", lambda *a, **k: called.append(1))
     v, f = chair()
     inside = S.inside_grid(v, f, 24)
     assert not called and inside.any()
@@ -327,3 +402,94 @@ def test_threads_give_the_same_field() -> None:
     a = S.sdf_grid(v, f, 32, workers=1)
     b = S.sdf_grid(v, f, 32, workers=3)
     np.testing.assert_array_equal(a, b)
+
+
+# --------------------------------------------------------------------------- #
+# meshes from the wild, made from CGAL's real meshes (spodify.data.wild)
+# --------------------------------------------------------------------------- #
+def _wild_case(cgal_meshes, case: str, name: str = "cow"):
+    from spodify.data.wild import make_wild
+
+    m = trimesh.load(cgal_meshes / f"{name}.off", process=False, force="mesh")
+    w = make_wild(case, np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64), seed=0)
+    t = normalization_transform(w.vertices, 0.05)
+    return w, t
+
+
+def _hole_bound(w, t, R: int) -> np.ndarray:
+    """Σ over punched discs of a bound on |winding number| of the removed faces, (R, R, R):
+    where it is below ½ the damaged mesh's w = w_clean − w_removed keeps w_clean's side."""
+    v, f = t.apply(w.solids[0][0]), w.solids[0][1]
+    c = w.solids[0][0][f].mean(1)
+    p = S.grid_points(R)
+    bound = np.zeros(len(p))
+    for q in w.holes:
+        gone = f[np.linalg.norm(c - q[:3], axis=1) < q[3]]
+        tri = v[gone]
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+        cen = tri.reshape(-1, 3).mean(0)
+        rad = np.linalg.norm(tri.reshape(-1, 3) - cen, axis=1).max()
+        d = np.linalg.norm(p - cen, axis=1) - rad
+        with np.errstate(divide="ignore"):
+            bound += np.where(d > 0, np.minimum(0.5 * len(gone), area / (4 * np.pi * np.maximum(d, 1e-300) ** 2)), 0.5 * len(gone))
+    return bound.reshape(R, R, R)
+
+
+@pytest.mark.cgal
+@pytest.mark.parametrize("case", ["soup", "flipped", "overlap", "holes"])
+def test_wild_meshes_keep_the_clean_inside(cgal_meshes, case) -> None:
+    """CGAL's cow as a soup, with 4 of 12 patches reversed, with two overlapping copies
+    (one inside out), with 8 punched holes: the default sign equals the clean original's
+    inside (the union of the solids) at every cell; with holes, wherever the removed
+    faces' winding number cannot reach ½ — and the plain winding number > ½ does not
+    (flipped and overlap: it loses the reversed parts)."""
+    R = 40
+    w, t = _wild_case(cgal_meshes, case)
+    v = t.apply(w.vertices)
+    truth = np.zeros((R,) * 3, bool)
+    for sv, sf in w.solids:
+        truth |= S.inside_grid(t.apply(sv), sf, R)
+    got = S.sdf_grid(v, w.faces, R) < 0
+    if case == "holes":
+        free = _hole_bound(w, t, R) < 0.5
+        assert free.mean() > 0.9
+        np.testing.assert_array_equal(got[free], truth[free])
+        assert np.mean(got != truth) < 0.001  # the share: within the discs' reach only
+    else:
+        np.testing.assert_array_equal(got, truth)
+    plain = S.inside_grid(v, w.faces, R, sign="winding")
+    if case == "flipped":
+        assert np.mean(plain != truth) > 0.001
+    if case == "overlap":  # the inward copy: w = −1 outside the body, 0 inside it
+        inward = S.inside_grid(t.apply(w.solids[2][0]), w.solids[2][1], R)
+        assert np.mean(plain[inward]) < 0.5 and np.all(got[inward])
+    # pcu's fast winding number (the "exact" method's sign) is the plain rule, not ours
+    if case == "flipped":
+        wf = S.winding_number(v, w.faces, S.grid_points(R)).reshape(R, R, R)
+        assert np.mean((wf > 0.5) != truth) > 0.001
+        exact = S.sdf_grid(v, w.faces, R, method="exact") < 0  # pcu on the repaired faces
+        assert np.mean(exact != truth) < 1e-4
+
+
+@pytest.mark.cgal
+def test_wild_meshes_reconstruct_like_the_clean_one(cgal_meshes) -> None:
+    """The encoder's low-pass reconstruction (R = 32) of each damaged cow is within 1.5×
+    the clean cow's Chamfer to the clean surface (the union, for the overlapping parts)."""
+    from spodify.config import EncoderConfig
+    from spodify.decode import decode_coefficients
+    from spodify.encode import encode_mesh, encoder_settings
+    from spodify.reconstruction import compare_meshes
+    from spodify.wavelet import lowpass_shape
+
+    R = 32
+    settings = encoder_settings(EncoderConfig(resolution=R))
+    chamfer = {}
+    for case in ("clean", "soup", "flipped", "overlap", "holes"):
+        w, t = _wild_case(cgal_meshes, case)
+        row, _ = encode_mesh(trimesh.Trimesh(w.vertices, w.faces, process=False), settings)
+        recon = decode_coefficients(row[None], settings, lowpass_shape(R))[0]
+        solids = [trimesh.Trimesh(t.apply(sv), sf, process=False) for sv, sf in w.solids]
+        clean = solids[0] if len(solids) == 1 else trimesh.boolean.union(solids, engine="manifold")
+        chamfer[case] = compare_meshes(clean, recon, 1.0 / 0.9, n_points=20000)["chamfer"]
+    for case in ("soup", "flipped", "overlap", "holes"):
+        assert chamfer[case] < 1.5 * chamfer["clean"], chamfer

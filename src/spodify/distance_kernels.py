@@ -22,6 +22,11 @@ a thread pool (forked encoder workers):
   grid of half the size (the start of each pyramid level).
 * `exact_grid`: exact distances of every free cell by brute force over groups of
   spatially sorted triangles, pruned by bounding spheres (the coarsest level).
+
+Two sign kernels: `caps_inside` (and `caps_inside_serial`) corrects the crossing-count
+inside test for the caps of an open mesh (the caps' winding number where it can reach
+½: exact near, dipoles with error bars far, exact everywhere the bars leave open), and
+`orient_faces` orients the faces of each part consistently (breadth-first search).
 """
 
 from __future__ import annotations

@@ -50,7 +50,8 @@ from spodify.wavelet import dwt_lowpass, lowpass_shape
 log = logging.getLogger(__name__)
 
 # Bump when the encoder's numerics change: old store rows are then never reused.
-ENCODER_VERSION = 3  # 2: no NaN rows from sliver triangles; 3: compiled SDF far field (numba), numpy DWT
+ENCODER_VERSION = 4  # 2: no NaN rows from sliver triangles; 3: compiled SDF far field (numba), numpy DWT;
+# 4: sign rule "repaired" (parts oriented outward: flipped/inside-out parts count as inside)
 ROW_SETTINGS = ("resolution", "pad", "limiter", "tanh_scale", "clip_value", "wavelet", "wavelet_mode")
 
 

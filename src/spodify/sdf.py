@@ -8,7 +8,8 @@ Two methods compute the same field (`sdf_grid(..., method=...)`):
 ``"exact"`` (the reference): point-cloud-utils finds the closest triangle and
 barycentric point of every grid point and we take |p − closest point| (its own
 distance output is 0.07 % short, systematically); the sign is pcu's fast
-generalised winding number thresholded at ½. Simple and slow: ~56 s and 5 GB at
+generalised winding number thresholded at ½ (of the repaired faces under the default
+rule, see 3. below). Simple and slow: ~56 s and 5 GB at
 256³ for a 31.7k-face mesh. (Where pcu's closest triangle is degenerate its
 barycentrics are NaN; that triangle's distance is then measured here, as a segment.)
 
@@ -40,18 +41,26 @@ barycentrics are NaN; that triangle's distance is then measured here, as a segme
    R = 64…128, against brute force (tests/test_sdf.py, benchmarks/encode.py); the
    spec is 1/(4R). This is an empirical bound, not a proof: propagation along grid
    axes can in principle miss the closest triangle behind a concave focus.
-3. *Sign, exact generalised winding number without evaluating it on the grid.*
-   The mesh is closed algebraically: its boundary edges (edges whose directed uses
-   do not cancel, after merging duplicate vertices) are chained into loops and each
-   loop is capped by a fan from its centroid, C. For the closed chain S + C the
-   winding number is an integer and equals a signed crossing count along grid
-   lines, computed robustly (Sunday's edge rule with a canonical edge orientation
-   makes shared edges and vertices count exactly once). Then w_S = n − w_C, where
-   the caps' winding number w_C is evaluated exactly (solid angles) only where a
-   bound says |w_C| could reach ½; elsewhere inside ⟺ n ≥ 1. For a watertight
-   mesh there are no caps and no winding number is ever evaluated. Signs are those
-   of the exact generalised winding number > ½ (robust to holes, several
-   components, inconsistent orientation) — never ray parity on an open mesh.
+3. *Sign (rule ``"repaired"``, the default; docs/encoder.md "Sign").* Vertices at
+   identical positions are merged (a triangle soup becomes the surface it came from);
+   each part connected through edges used by exactly two faces is oriented
+   consistently (breadth-first) and outward (positive signed volume), which leaves
+   a closed, consistently outward mesh untouched; inside is then the exact
+   generalised winding number > ½, computed without evaluating it on the grid:
+   the mesh is closed algebraically (its boundary edges, whose directed uses do not
+   cancel, are chained into loops, each capped by a fan from its centroid, C). For
+   the closed chain S + C the winding number is an integer and equals a signed
+   crossing count along grid lines, computed robustly (Sunday's edge rule with a
+   canonical edge orientation makes shared edges and vertices count exactly once).
+   Then w_S = n − w_C: the caps' w_C only matters where a bound says |w_C| could
+   reach ½ (else inside ⟺ n ≥ 1), and there (compiled, `distance_kernels.caps_inside`)
+   groups of cap triangles enter exactly when near, as dipoles with a rigorous error
+   bar when far, and every cap exactly where the bars leave the decision open. For
+   a watertight mesh there are no caps and no winding number is ever evaluated.
+   Other rules, for measurement: ``"winding"`` (the faces as given, w > ½: drops
+   inward parts), ``"abs"`` (|w| > ½), ``"flood"`` (outside = cells reachable from the
+   border through cells > ½ voxel from the surface: leaks through holes). Never ray
+   parity on an open mesh.
 """
 
 from __future__ import annotations
@@ -172,12 +181,18 @@ def sdf_grid(
     reference); ``band``: voxels around the surface with exact distances (fast only);
     ``workers``: threads for the fast path (default: SPODIFY_SDF_THREADS, else
     OMP_NUM_THREADS, else all CPUs of this process); ``sign``: the inside rule of the
-    fast path (`inside_grid`, `SIGN_RULES`; the exact method is always pcu's winding
-    number > ½).
+    fast path (`inside_grid`, `SIGN_RULES`); the exact method takes "repaired" (pcu's
+    winding number > ½ of the repaired faces) or "winding" (of the faces as given).
     """
     R = int(resolution)
     if method == "exact":
-        d = signed_distance(vertices, faces, grid_points(R))
+        if sign not in ("repaired", "winding"):
+            raise ValueError(f"method='exact' takes sign 'repaired' or 'winding', not {sign!r}")
+        v, f = vertices, faces
+        if sign == "repaired":  # the same faces the fast path's winding number sees
+            V, ff = _merge(*_check_mesh(vertices, faces))
+            v, f = V, repair_orientation(V, ff)[0]
+        d = signed_distance(v, f, grid_points(R))
         return d.reshape(R, R, R).astype(np.float32)
     if method != "fast":
         raise ValueError(f"unknown SDF method {method!r}; expected 'fast' or 'exact'")
