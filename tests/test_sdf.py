@@ -474,7 +474,10 @@ def test_wild_meshes_keep_the_clean_inside(cgal_meshes, case) -> None:
 @pytest.mark.cgal
 def test_wild_meshes_reconstruct_like_the_clean_one(cgal_meshes) -> None:
     """The encoder's low-pass reconstruction (R = 32) of each damaged cow is within 1.5×
-    the clean cow's Chamfer to the clean surface (the union, for the overlapping parts)."""
+    the Chamfer of its clean original's own reconstruction (the cow; for the
+    overlapping parts, their union, built by manifold3d), both against the clean surface.
+    Measured at R = 64: soup and flipped 1.00×, overlap 1.06×, holes 1.30× (the caps'
+    surface across each hole differs from the removed faces)."""
     from spodify.config import EncoderConfig
     from spodify.decode import decode_coefficients
     from spodify.encode import encode_mesh, encoder_settings
@@ -483,13 +486,16 @@ def test_wild_meshes_reconstruct_like_the_clean_one(cgal_meshes) -> None:
 
     R = 32
     settings = encoder_settings(EncoderConfig(resolution=R))
-    chamfer = {}
-    for case in ("clean", "soup", "flipped", "overlap", "holes"):
-        w, t = _wild_case(cgal_meshes, case)
-        row, _ = encode_mesh(trimesh.Trimesh(w.vertices, w.faces, process=False), settings)
+
+    def chamfer(mesh: trimesh.Trimesh, clean: trimesh.Trimesh) -> float:
+        row, _ = encode_mesh(mesh, settings)
         recon = decode_coefficients(row[None], settings, lowpass_shape(R))[0]
+        return compare_meshes(clean, recon, 1.0 / 0.9, n_points=20000)["chamfer"]
+
+    for case in ("soup", "flipped", "overlap", "holes"):
+        w, t = _wild_case(cgal_meshes, case)
         solids = [trimesh.Trimesh(t.apply(sv), sf, process=False) for sv, sf in w.solids]
         clean = solids[0] if len(solids) == 1 else trimesh.boolean.union(solids, engine="manifold")
-        chamfer[case] = compare_meshes(clean, recon, 1.0 / 0.9, n_points=20000)["chamfer"]
-    for case in ("soup", "flipped", "overlap", "holes"):
-        assert chamfer[case] < 1.5 * chamfer["clean"], chamfer
+        ref = chamfer(trimesh.Trimesh(w.solids[0][0], w.solids[0][1], process=False) if len(solids) == 1 else clean, clean)
+        got = chamfer(trimesh.Trimesh(w.vertices, w.faces, process=False), clean)
+        assert got < 1.5 * ref, (case, got, ref)
