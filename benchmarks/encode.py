@@ -476,7 +476,13 @@ def main() -> None:
 
 
 def wild_main(args, cache: Path, have_pysdf: bool) -> None:
-    """Time per mesh and sign agreement with the clean original for damaged CGAL meshes."""
+    """Time per mesh and sign agreement with the clean original for damaged CGAL meshes;
+    each row is printed as soon as it is measured."""
+    cols = args.wild_rules + (["pysdf"] if have_pysdf else [])
+    print()
+    print("| mesh | case | faces | R | " + " | ".join(f"{c} SDF s | {c} inside s | {c} signs = clean" for c in args.wild_rules)
+          + (" | pysdf s | pysdf signs = clean | pysdf / ours" if have_pysdf else "") + " |")
+    print("|" + "---|" * (4 + 3 * len(args.wild_rules) + (3 if have_pysdf else 0)), flush=True)
     rows = []
     for base in args.wild or ["elephant", "fandisk"]:
         for case in args.wild_cases:
@@ -484,40 +490,32 @@ def wild_main(args, cache: Path, have_pysdf: bool) -> None:
             _, f = load_mesh(mesh, cache)
             for R in args.resolutions:
                 spec = {"cache": str(cache), "mesh": mesh, "R": R, "task": "wild", "threads": args.threads}
-                row = {"mesh": base, "case": case, "faces": len(f), "R": R}
+                r = {"mesh": base, "case": case, "faces": len(f), "R": R}
                 for rule in args.wild_rules:
-                    row[rule] = run_worker({**spec, "method": rule, "repeats": args.repeats})
+                    r[rule] = run_worker({**spec, "method": rule, "repeats": args.repeats})
                 if have_pysdf:
-                    row["pysdf"] = run_worker({**spec, "method": "pysdf", "repeats": args.slow_repeats})
-                rows.append(row)
-                print(f"  done {mesh} R={R}", file=sys.stderr, flush=True)
-    cols = args.wild_rules + (["pysdf"] if have_pysdf else [])
-    print()
-    print("| mesh | case | faces | R | " + " | ".join(f"{c} SDF s | {c} inside s | {c} signs = clean" for c in args.wild_rules)
-          + (" | pysdf s | pysdf signs = clean | pysdf / ours" if have_pysdf else "") + " |")
-    print("|" + "---|" * (4 + 3 * len(args.wild_rules) + (3 if have_pysdf else 0)))
-    for r in rows:
-        cells = []
-        for c in cols:
-            m = r.get(c, {})
-            if "error" in m:
-                cells += ["error", "–"] if c == "pysdf" else ["error", "–", "–"]
-                continue
-            cells.append(fmt(m.get("seconds")))
-            if c != "pysdf":
-                cells.append(fmt(m.get("inside_seconds")))
-            cells.append(fmt(m.get("sign_agree"), "{:.4%}"))
-        if have_pysdf and "seconds" in r.get("pysdf", {}) and "seconds" in r.get(args.wild_rules[0], {}):
-            cells.append(fmt(r["pysdf"]["seconds"] / r[args.wild_rules[0]]["seconds"], "{:.1f}×"))
-        elif have_pysdf:
-            cells.append("–")
-        print(f"| {r['mesh']} | {r['case']} | {r['faces']} | {r['R']} | " + " | ".join(cells) + " |")
-    for r in rows:
-        for c in cols:
-            if "error" in r.get(c, {}):
-                print(f"  error: {r['mesh']}/{r['case']} R={r['R']} {c}: {r[c]['error']}")
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=2))
+                    r["pysdf"] = run_worker({**spec, "method": "pysdf", "repeats": args.slow_repeats})
+                rows.append(r)
+                cells = []
+                for c in cols:
+                    m = r.get(c, {})
+                    if "error" in m:
+                        cells += ["error", "–"] if c == "pysdf" else ["error", "–", "–"]
+                        continue
+                    cells.append(fmt(m.get("seconds")))
+                    if c != "pysdf":
+                        cells.append(fmt(m.get("inside_seconds")))
+                    cells.append(fmt(m.get("sign_agree"), "{:.4%}"))
+                if have_pysdf:
+                    ok = "seconds" in r.get("pysdf", {}) and "seconds" in r.get(args.wild_rules[0], {})
+                    cells.append(fmt(r["pysdf"]["seconds"] / r[args.wild_rules[0]]["seconds"], "{:.1f}×") if ok else "–")
+                print(f"| {r['mesh']} | {r['case']} | {r['faces']} | {r['R']} | " + " | ".join(cells) + " |", flush=True)
+                for c in cols:
+                    if "error" in r.get(c, {}):
+                        print(f"  error: {mesh} R={R} {c}: {r[c]['error']}", file=sys.stderr, flush=True)
+                if args.json:
+                    args.json.write_text(json.dumps(rows, indent=2))
+    print(f"# load average at the end {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -413,8 +413,13 @@ def _udf_level(fr: "_Frames", tab: np.ndarray, sph: np.ndarray, R: int, band: fl
 def _merge(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Merge vertices at identical positions; drop faces that then repeat a vertex.
     Returns (V (V', 3), faces (F', 3) int64 into V)."""
-    V, inv = np.unique(v, axis=0, return_inverse=True)
-    ff = inv.reshape(-1)[f]
+    order = np.lexsort((v[:, 2], v[:, 1], v[:, 0]))  # np.unique(v, axis=0)'s order, 10× faster
+    sv = v[order]
+    new = np.r_[True, np.any(sv[1:] != sv[:-1], axis=1)]
+    V = sv[new]
+    inv = np.empty(len(v), np.int64)
+    inv[order] = np.cumsum(new) - 1
+    ff = inv[f]
     ff = ff[(ff[:, 0] != ff[:, 1]) & (ff[:, 1] != ff[:, 2]) & (ff[:, 2] != ff[:, 0])]
     return V, ff
 
