@@ -437,6 +437,8 @@ def repair_orientation(V: np.ndarray, ff: np.ndarray) -> tuple[np.ndarray, dict]
     from spodify import distance_kernels as K
 
     F, nv = len(ff), len(V)
+    if F == 0:
+        return ff, {"parts": 0, "reversed_faces": 0, "inconsistent_edges": 0}
     E = np.stack([ff, np.roll(ff, -1, axis=1)], -1).reshape(-1, 2)
     key = np.minimum(E[:, 0], E[:, 1]) * nv + np.maximum(E[:, 0], E[:, 1])
     order = np.argsort(key, kind="stable")
