@@ -33,14 +33,20 @@ versus 7.5-9.5 ms with one, at the same load.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
 from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-__all__ = ["chamfer_distance", "pairwise_chamfer", "pairwise_emd", "resolve_device"]
+__all__ = ["CloudIndex", "chamfer_distance", "cloud_index", "default_threads", "pairwise_chamfer", "pairwise_emd", "resolve_device"]
 
 ArrayLike = np.ndarray | torch.Tensor
 
@@ -129,10 +135,178 @@ def _defaults(
     return batch_size or max(floor, min(4096, block // pair_bytes)), block
 
 
-def pairwise_chamfer(
-    X: ArrayLike,
-    Y: ArrayLike | None = None,
+
+# --------------------------------------------------------------------------- #
+# exact nearest-neighbour engine (CPU, numba)
+# --------------------------------------------------------------------------- #
+KD_VERSION = 1  # bump when the engine's results could change: resumable parts are then recomputed
+
+
+@dataclass(frozen=True)
+class CloudIndex:
+    """k-d leaves of ``N`` clouds, built once and reused by every pair (see
+    :mod:`spodify.metrics.nn_kernels`).
+
+    Attributes:
+        pts: ``(N, 3, P)`` points in leaf order (float32 for float32 input, else float64).
+        nodes: ``(N, 6, 2L)`` float64 node boxes, heap order (root 1, leaves L..2L-1).
+        starts: ``(L + 1,)`` int64 leaf boundaries, the same for every cloud.
+    """
+
+    pts: np.ndarray
+    nodes: np.ndarray
+    starts: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.pts.shape[0])
+
+    @property
+    def n_points(self) -> int:
+        return int(self.starts[-1])
+
+    def __getitem__(self, sel: slice | np.ndarray) -> CloudIndex:
+        """A subset of the clouds (slice or index array), sharing no state."""
+        if isinstance(sel, (int, np.integer)):
+            raise TypeError("index a CloudIndex with a slice or an index array")
+        return CloudIndex(self.pts[sel], self.nodes[sel], self.starts)
+
+    def digest(self) -> str:
+        """Content hash of the clouds (points and layout)."""
+        h = hashlib.sha256(repr((self.pts.shape, str(self.pts.dtype), self.starts.tolist())).encode())
+        h.update(np.ascontiguousarray(self.pts).data)
+        return h.hexdigest()
+
+
+def default_threads() -> int:
+    """The CPUs this process may run on (its affinity mask), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def cloud_index(X: ArrayLike | CloudIndex, leaf_size: int = 16) -> CloudIndex:
+    """Build the k-d leaves of every cloud of ``X (N, P, 3)`` (an index passes through).
+
+    float32 clouds stay float32 (every distance is still computed in float64, where the
+    difference of two float32 numbers is exact); any other dtype becomes float64.
+    """
+    from . import nn_kernels
+
+    if isinstance(X, CloudIndex):
+        return X
+    x = _as_clouds(X, "X").cpu().numpy()
+    x = np.ascontiguousarray(x if x.dtype in (np.float32, np.float64) else x.astype(np.float64))
+    starts = nn_kernels.leaf_starts(x.shape[1], leaf_size)
+    pts = np.empty((x.shape[0], 3, x.shape[1]), dtype=x.dtype)
+    nodes = np.empty((x.shape[0], 6, 2 * (len(starts) - 1)), dtype=np.float64)
+    nn_kernels.build_index(x, starts, pts, nodes)
+    return CloudIndex(pts, nodes, starts)
+
+
+def _tiles(n: int, m: int, symmetric: bool, tile: int) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
+    """Square tiles ``(r0, c0, ii, jj)`` of the matrix: all pairs, or i < j when symmetric."""
+    out = []
+    for r0 in range(0, n, tile):
+        for c0 in range(r0 if symmetric else 0, m, tile):
+            i, j = np.meshgrid(np.arange(r0, min(r0 + tile, n)), np.arange(c0, min(c0 + tile, m)), indexing="ij")
+            keep = (i < j) if symmetric else np.ones(i.shape, dtype=bool)
+            if keep.any():
+                out.append((r0, c0, i[keep].astype(np.int64), j[keep].astype(np.int64)))
+    return out
+
+
+def _kd_matrix(
+    ix: CloudIndex,
+    iy: CloudIndex | None,
     *,
+    threads: int | None,
+    progress: bool,
+    desc: str,
+    resume_dir: str | os.PathLike[str] | None,
+    tile: int,
+) -> np.ndarray:
+    """(N, M) float64 Chamfer matrix by the exact engine; see :func:`pairwise_chamfer`."""
+    from spodify.store import atomic_save_npy
+
+    from . import nn_kernels
+
+    symmetric = iy is None
+    iy = ix if iy is None else iy
+    n, m = len(ix), len(iy)
+    final = parts = None
+    if resume_dir is not None:
+        key = hashlib.sha256(f"kd{KD_VERSION}:{symmetric}:{tile}:{ix.digest()}:{'' if symmetric else iy.digest()}".encode())
+        digest = key.hexdigest()[:24]
+        final = Path(resume_dir) / f"{digest}.npy"
+        parts = Path(resume_dir) / f"{digest}.parts"
+        if final.exists():
+            D = np.load(final)
+            if D.shape == (n, m):
+                return D
+    out = np.zeros((n, m), dtype=np.float64)
+    todo = []
+    total = n * (n - 1) // 2 if symmetric else n * m
+    with tqdm(total=total, desc=desc, unit="pair", disable=not progress, smoothing=0.05) as bar:
+        for r0, c0, ii, jj in _tiles(n, m, symmetric, tile):
+            path = parts / f"{r0:07d}-{c0:07d}.npy" if parts is not None else None
+            if path is not None and path.exists():
+                vals = np.load(path)
+                if vals.shape == ii.shape:
+                    out[ii, jj] = vals
+                    bar.update(len(ii))
+                    continue
+            todo.append((path, ii, jj))
+
+        def run(item: tuple) -> tuple:
+            path, ii, jj = item
+            vals = np.empty(len(ii), dtype=np.float64)
+            nn_kernels.chamfer_pairs(ix.pts, ix.nodes, ix.starts, iy.pts, iy.nodes, iy.starts, ii, jj, vals)
+            if path is not None:
+                atomic_save_npy(path, vals)
+            return item, vals
+
+        workers = max(1, min(int(threads or default_threads()), len(todo) or 1))
+        if workers == 1:
+            for item in todo:
+                (_, ii, jj), vals = run(item)
+                out[ii, jj] = vals
+                bar.update(len(ii))
+        else:
+            # dynamic scheduling: a thread takes the next tile when it finishes one, so a
+            # thread that the OS deschedules delays only its own tile (the kernel
+            # releases the GIL); at most 2 tiles per thread are queued at a time
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                pending: set = set()
+                it = iter(todo)
+                for item in it:
+                    pending.add(pool.submit(run, item))
+                    if len(pending) >= 2 * workers:
+                        break
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        (_, ii, jj), vals = f.result()
+                        out[ii, jj] = vals
+                        bar.update(len(ii))
+                        nxt = next(it, None)
+                        if nxt is not None:
+                            pending.add(pool.submit(run, nxt))
+    if symmetric:
+        out = out + out.T  # diagonal stays exactly 0
+    if final is not None and parts is not None:
+        atomic_save_npy(final, out)
+        shutil.rmtree(parts, ignore_errors=True)
+    return out
+
+
+def pairwise_chamfer(
+    X: ArrayLike | CloudIndex,
+    Y: ArrayLike | CloudIndex | None = None,
+    *,
+    engine: Literal["auto", "kdtree", "torch"] = "auto",
+    threads: int | None = None,
+    resume_dir: str | os.PathLike[str] | None = None,
     batch_size: int | None = None,
     device: str | torch.device | None = None,
     progress: bool = True,
@@ -143,23 +317,47 @@ def pairwise_chamfer(
     """Chamfer distance (PointFlow's, squared distances summed) between all pairs.
 
     Args:
-        X: ``(N, P, 3)`` clouds (numpy or torch).
-        Y: ``(M, Q, 3)`` clouds; ``None`` means ``Y = X``, computed from the upper
-            triangle only (half the work), mirrored, with an exact zero diagonal.
-        batch_size: pairs per step (default: as many full ``P x Q`` matrices as fit
-            the tile, at least 1 with one torch thread, else twice the thread count;
+        X: ``(N, P, 3)`` clouds (numpy or torch), or their :func:`cloud_index`.
+        Y: ``(M, Q, 3)`` clouds or index; ``None`` means ``Y = X``, computed from the
+            upper triangle only (half the work), mirrored, with an exact zero diagonal.
+        engine: ``"kdtree"``: the exact nearest-neighbour engine on CPU (numba, float64
+            distances; see the module docstring); ``"torch"``: brute force in blocks on
+            ``device`` (``dtype``); ``"auto"``: ``"torch"`` when ``device`` resolves to
+            CUDA and X is not an index, else ``"kdtree"``.
+        threads: kdtree: worker threads (default: the CPUs of this process's affinity).
+            torch: unused (torch's own thread setting applies).
+        resume_dir: kdtree only: every finished tile is saved below this folder and an
+            interrupted call with the same clouds resumes from them; the finished matrix
+            is kept there as ``<digest>.npy`` (digest of the clouds' bytes) and returned
+            by later calls without any computation.
+        batch_size: torch: pairs per step (default: as many full ``P x Q`` matrices as
+            fit the tile, at least 1 with one torch thread, else twice the thread count;
             at least 64 on CUDA; at most 4096).
-        device: ``"cpu"``, ``"cuda"``, ...; ``None`` picks CUDA when available.
+        device: torch: ``"cpu"``, ``"cuda"``, ...; ``None`` picks CUDA when available.
         progress: show a tqdm bar counting pairs.
-        dtype: compute dtype, float32 (default) or float64.
-        max_block_bytes: bound on the squared-distance tile ``B * Pc * Q * itemsize``
-            (default on CPU: 1 MiB with one thread, 2 MiB per thread otherwise;
-            256 MiB on CUDA). ``Pc`` (points of X per chunk) is derived from it.
+        dtype: torch: compute dtype, float32 (default) or float64.
+        max_block_bytes: torch: bound on the squared-distance tile
+            ``B * Pc * Q * itemsize`` (default on CPU: 1 MiB with one thread, 2 MiB per
+            thread otherwise; 256 MiB on CUDA). ``Pc`` (points of X per chunk) is
+            derived from it.
         desc: progress-bar label.
 
     Returns:
         ``(N, M)`` float64 numpy array, squared length units.
     """
+    if engine not in ("auto", "kdtree", "torch"):
+        raise ValueError(f"unknown Chamfer engine {engine!r}; choose auto, kdtree or torch")
+    indexed = isinstance(X, CloudIndex) or isinstance(Y, CloudIndex)
+    if engine == "auto":
+        engine = "kdtree" if indexed or resolve_device(device).type != "cuda" else "torch"
+    if engine == "kdtree":
+        ix = cloud_index(X)
+        iy = None if Y is None else cloud_index(Y)
+        return _kd_matrix(ix, iy, threads=threads, progress=progress, desc=desc, resume_dir=resume_dir, tile=32)
+    if indexed:
+        raise ValueError("the torch engine needs point clouds, not a CloudIndex")
+    if resume_dir is not None:
+        raise ValueError("resume_dir is supported by the kdtree engine only")
     x = _as_clouds(X, "X")
     symmetric = Y is None
     y = x if symmetric else _as_clouds(Y, "Y")

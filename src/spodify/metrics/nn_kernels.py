@@ -1,0 +1,336 @@
+"""Compiled (numba) kernels of the exact nearest-neighbour Chamfer engine; see
+:mod:`spodify.metrics.chamfer`.
+
+Index of one cloud (built once, reused for every pair it is in): its points reordered
+into ``L = 2**depth`` leaves of at most ``leaf_size`` points by balanced k-d splits
+(median along the longest side of each node's bounding box, counts ``n // 2`` and
+``n - n // 2``, so every cloud of ``P`` points has the same leaf boundaries
+``starts``), stored as ``pts (3, P)`` (structure of arrays, the input dtype), and the
+tight bounding box of every leaf, ``box (6, L)`` float64 rows ``xlo, ylo, zlo, xhi,
+yhi, zhi``.
+
+One pair (A, B) by leaf blocks: a block ``(i, j)`` computes every squared distance
+between the points of leaf ``i`` of A and leaf ``j`` of B, in float64 (the
+coordinate differences of float32 inputs are exact in float64), and lowers both the
+row minima ``ba`` (A's points) and the column minima ``bb`` (B's points).
+
+1. Seeds: for every leaf of A the block with the B leaf of nearest box centre, and
+   for every leaf of B the block with the A leaf of nearest box centre.
+2. Pruning: every other block ``(i, j)`` is computed only if the squared box-to-box
+   distance ``g(i, j)`` is below ``ua[i] = max_{a in i} ba[a]`` or below
+   ``ub[j] = max_{b in j} bb[b]`` (both kept current as blocks finish).
+
+Exactness: if block ``(i, j)`` is skipped then for every ``a`` in ``i`` and ``b`` in
+``j``, ``|a - b|^2 >= g(i, j) >= ua[i] >= ba[a]`` and likewise ``>= bb[b]``: neither
+minimum could have been lowered by it. Hence every minimum is the true
+nearest-neighbour squared distance (ties give the same value).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+# nnan/ninf/nsz let LLVM vectorise the min reductions (inputs are checked finite);
+# no reassociation, so sums are summed in order.
+_JIT = dict(nogil=True, cache=True, error_model="numpy", fastmath={"nnan", "ninf", "nsz"})
+
+
+def leaf_starts(p: int, leaf_size: int) -> np.ndarray:
+    """Leaf boundaries ``(L + 1,)`` int64 of a cloud of ``p`` points: balanced splits
+    (``n // 2``, ``n - n // 2``) until every leaf holds at most ``leaf_size`` points."""
+    if p < 1 or leaf_size < 1:
+        raise ValueError(f"need p >= 1 and leaf_size >= 1, got {p}, {leaf_size}")
+    segs = [(0, p)]
+    while max(e - s for s, e in segs) > leaf_size:
+        segs = [part for s, e in segs for part in ((s, s + (e - s) // 2), (s + (e - s) // 2, e))]
+    return np.array([s for s, _ in segs] + [p], dtype=np.int64)
+
+
+@nb.njit(**_JIT)
+def _build_one(x, starts, pts, node) -> None:
+    """One cloud ``x (P, 3)`` -> ``pts (3, P)`` in leaf order, ``node (6, 2L)`` boxes."""
+    p = x.shape[0]
+    perm = np.arange(p)
+    L = starts.shape[0] - 1
+    width = L  # leaves per node at the current level
+    while width > 1:
+        for nd in range(0, L, width):
+            s = starts[nd]
+            e = starts[nd + width]
+            lo0 = lo1 = lo2 = math.inf
+            hi0 = hi1 = hi2 = -math.inf
+            for k in range(s, e):
+                q = perm[k]
+                lo0 = min(lo0, x[q, 0]); hi0 = max(hi0, x[q, 0])
+                lo1 = min(lo1, x[q, 1]); hi1 = max(hi1, x[q, 1])
+                lo2 = min(lo2, x[q, 2]); hi2 = max(hi2, x[q, 2])
+            ax = 0
+            if hi1 - lo1 > hi0 - lo0:
+                ax = 1
+            if hi2 - lo2 > max(hi0 - lo0, hi1 - lo1):
+                ax = 2
+            seg = perm[s:e].copy()
+            key = np.empty(e - s)
+            for k in range(e - s):
+                key[k] = x[seg[k], ax]
+            order = np.argsort(key, kind="mergesort")
+            for k in range(e - s):
+                perm[s + k] = seg[order[k]]
+        width //= 2
+    for k in range(p):
+        for c in range(3):
+            pts[c, k] = x[perm[k], c]
+    for leaf in range(L):
+        for c in range(3):
+            lo = math.inf
+            hi = -math.inf
+            for k in range(starts[leaf], starts[leaf + 1]):
+                v = np.float64(pts[c, k])
+                lo = min(lo, v)
+                hi = max(hi, v)
+            node[c, L + leaf] = lo
+            node[3 + c, L + leaf] = hi
+    for c in range(6):
+        node[c, 0] = 0.0
+    for k in range(L - 1, 0, -1):
+        for c in range(3):
+            node[c, k] = min(node[c, 2 * k], node[c, 2 * k + 1])
+            node[3 + c, k] = max(node[3 + c, 2 * k], node[3 + c, 2 * k + 1])
+
+
+@nb.njit(**_JIT)
+def build_index(X, starts, pts, node) -> None:
+    """Clouds ``X (N, P, 3)`` -> points ``pts (N, 3, P)`` in leaf order and node boxes
+    ``node (N, 6, 2L)`` float64."""
+    for n in range(X.shape[0]):
+        _build_one(X[n], starts, pts[n], node[n])
+
+
+@nb.njit(inline="always", **_JIT)
+def _leaf_max(v, s, e) -> float:
+    m = -math.inf
+    for k in range(s, e):
+        m = max(m, v[k])
+    return m
+
+
+@nb.njit(inline="always", **_JIT)
+def _gap2(abox, i, bbox, j) -> float:
+    """Squared distance between box i of A and box j of B (0 when they overlap)."""
+    g = 0.0
+    for c in range(3):
+        t = max(bbox[c, j] - abox[3 + c, i], abox[c, i] - bbox[3 + c, j])
+        if t > 0.0:
+            g += t * t
+    return g
+
+
+
+
+@nb.njit(inline="always", **_JIT)
+def _raise_bound(u, k, v) -> None:
+    """Set node k's bound to v (it only decreases) and refresh its ancestors' maxima."""
+    u[k] = v
+    while k > 1:
+        p = k >> 1
+        m = max(u[2 * p], u[2 * p + 1])
+        if m == u[p]:
+            break
+        u[p] = m
+        k = p
+
+
+@nb.njit(inline="always", **_JIT)
+def _cdist2(abox, p, bbox, q) -> float:
+    d = 0.0
+    for c in range(3):
+        t = (abox[c, p] + abox[3 + c, p]) - (bbox[c, q] + bbox[3 + c, q])
+        d += t * t
+    return d
+
+
+@nb.njit(inline="always", **_JIT)
+def _pgap2(x, y, z, box, k) -> float:
+    """Squared distance from point (x, y, z) to box k."""
+    g = 0.0
+    t = max(box[0, k] - x, x - box[3, k])
+    if t > 0.0:
+        g += t * t
+    t = max(box[1, k] - y, y - box[4, k])
+    if t > 0.0:
+        g += t * t
+    t = max(box[2, k] - z, z - box[5, k])
+    if t > 0.0:
+        g += t * t
+    return g
+
+
+@nb.njit(inline="always", **_JIT)
+def _block_pruned(ap, bp, anode, p, bnode, q, a0, a1, b0, b1, ba, bb, need_a, need_b) -> int:
+    """Rows of the A points that B's box q could still improve, then columns of the B
+    points that A's box p could still improve; returns the distances computed."""
+    cnt = 0
+    if need_a:
+        for a in range(a0, a1):
+            x = np.float64(ap[0, a])
+            y = np.float64(ap[1, a])
+            z = np.float64(ap[2, a])
+            m = ba[a]
+            if _pgap2(x, y, z, bnode, q) >= m:
+                continue
+            for b in range(b0, b1):
+                dx = x - np.float64(bp[0, b])
+                dy = y - np.float64(bp[1, b])
+                dz = z - np.float64(bp[2, b])
+                d = dx * dx + dy * dy + dz * dz
+                m = min(m, d)
+                bb[b] = min(bb[b], d)
+            ba[a] = m
+            cnt += b1 - b0
+    if need_b:
+        for b in range(b0, b1):
+            x = np.float64(bp[0, b])
+            y = np.float64(bp[1, b])
+            z = np.float64(bp[2, b])
+            m = bb[b]
+            if _pgap2(x, y, z, anode, p) >= m:
+                continue
+            for a in range(a0, a1):
+                dx = x - np.float64(ap[0, a])
+                dy = y - np.float64(ap[1, a])
+                dz = z - np.float64(ap[2, a])
+                d = dx * dx + dy * dy + dz * dz
+                m = min(m, d)
+                ba[a] = min(ba[a], d)
+            bb[b] = m
+            cnt += a1 - a0
+    return cnt
+
+
+@nb.njit(inline="always", **_JIT)
+def _descend(anode, p, bnode, LB) -> int:
+    """The leaf of B reached from the root by always taking the child whose box centre
+    is nearer to the centre of A's node p."""
+    q = 1
+    while q < LB:
+        if _cdist2(anode, p, bnode, 2 * q) <= _cdist2(anode, p, bnode, 2 * q + 1):
+            q = 2 * q
+        else:
+            q = 2 * q + 1
+    return q
+
+
+@nb.njit(**_JIT)
+def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, ua, ub, stack) -> tuple:
+    """Seeds (every leaf against the greedy-nearest leaf of the other tree), then the
+    dual-tree traversal with per-point pruning in leaf blocks. Returns (CD, evals)."""
+    LA = asrt.shape[0] - 1
+    LB = bsrt.shape[0] - 1
+    P = asrt[LA]
+    Q = bsrt[LB]
+    for k in range(P):
+        ba[k] = math.inf
+    for k in range(Q):
+        bb[k] = math.inf
+    evals = 0
+    for i in range(LA):
+        q = _descend(anode, LA + i, bnode, LB)
+        j = q - LB
+        evals += _block_pruned(ap, bp, anode, LA + i, bnode, q, asrt[i], asrt[i + 1], bsrt[j], bsrt[j + 1], ba, bb, True, False)
+    for j in range(LB):
+        p = _descend(bnode, LB + j, anode, LA)
+        i = p - LA
+        evals += _block_pruned(ap, bp, anode, p, bnode, LB + j, asrt[i], asrt[i + 1], bsrt[j], bsrt[j + 1], ba, bb, False, True)
+    for i in range(LA):
+        ua[LA + i] = _leaf_max(ba, asrt[i], asrt[i + 1])
+    for k in range(LA - 1, 0, -1):
+        ua[k] = max(ua[2 * k], ua[2 * k + 1])
+    for j in range(LB):
+        ub[LB + j] = _leaf_max(bb, bsrt[j], bsrt[j + 1])
+    for k in range(LB - 1, 0, -1):
+        ub[k] = max(ub[2 * k], ub[2 * k + 1])
+    stack[0, 0] = 1
+    stack[0, 1] = 1
+    top = 1
+    cp = np.empty(4, np.int64)
+    cq = np.empty(4, np.int64)
+    cd = np.empty(4)
+    while top > 0:
+        top -= 1
+        p = stack[top, 0]
+        q = stack[top, 1]
+        g = _gap2(anode, p, bnode, q)
+        need_a = g < ua[p]
+        need_b = g < ub[q]
+        if not need_a and not need_b:
+            continue
+        pl = p >= LA
+        ql = q >= LB
+        if pl and ql:
+            i = p - LA
+            j = q - LB
+            evals += _block_pruned(ap, bp, anode, p, bnode, q, asrt[i], asrt[i + 1], bsrt[j], bsrt[j + 1], ba, bb, need_a, need_b)
+            _raise_bound(ua, p, _leaf_max(ba, asrt[i], asrt[i + 1]))
+            _raise_bound(ub, q, _leaf_max(bb, bsrt[j], bsrt[j + 1]))
+            continue
+        n = 0
+        if not pl and not ql:
+            for a in range(2):
+                for b in range(2):
+                    cp[n] = 2 * p + a
+                    cq[n] = 2 * q + b
+                    n += 1
+        elif not pl:
+            for a in range(2):
+                cp[n] = 2 * p + a
+                cq[n] = q
+                n += 1
+        else:
+            for b in range(2):
+                cp[n] = p
+                cq[n] = 2 * q + b
+                n += 1
+        for k in range(n):
+            cd[k] = _cdist2(anode, cp[k], bnode, cq[k])
+        for k in range(1, n):
+            t = k
+            while t > 0 and cd[t] > cd[t - 1]:
+                cd[t], cd[t - 1] = cd[t - 1], cd[t]
+                cp[t], cp[t - 1] = cp[t - 1], cp[t]
+                cq[t], cq[t - 1] = cq[t - 1], cq[t]
+                t -= 1
+        for k in range(n):
+            stack[top, 0] = cp[k]
+            stack[top, 1] = cq[k]
+            top += 1
+    sa = 0.0
+    for k in range(P):
+        sa += ba[k]
+    sb = 0.0
+    for k in range(Q):
+        sb += bb[k]
+    return sa / P + sb / Q, evals
+
+
+@nb.njit(**_JIT)
+def chamfer_pairs(apts, anode, asrt, bpts, bnode, bsrt, ii, jj, out) -> int:
+    """``out[k] = CD(A[ii[k]], B[jj[k]])`` for a list of pairs; returns the distances
+    computed. ``apts (N, 3, P)``, ``anode (N, 6, 2LA)``; B likewise."""
+    LA = asrt.shape[0] - 1
+    LB = bsrt.shape[0] - 1
+    ba = np.empty(asrt[LA])
+    bb = np.empty(bsrt[LB])
+    ua = np.empty(2 * LA)
+    ub = np.empty(2 * LB)
+    stack = np.empty((4 * (2 + 2 * (LA + LB)), 2), np.int64)
+    evals = 0
+    for k in range(ii.shape[0]):
+        i = ii[k]
+        j = jj[k]
+        cd, e = pair_chamfer(apts[i], anode[i], asrt, bpts[j], bnode[j], bsrt, ba, bb, ua, ub, stack)
+        out[k] = cd
+        evals += e
+    return evals
