@@ -10,7 +10,8 @@ train: null            # optional folder of training meshes (shape novelty)
 sweep_dir: null        # or: a Hydra multirun directory → one row per run
 num_samples: null      # null: as many as references (the protocol)
 max_references: null
-novelty_train: null     # training shapes for novelty (null: max(4 × references, 256); 0: none)
+novelty_train: null     # training shapes for novelty (null: all, the paper's protocol; N: the first N; 0: none)
+chamfer_threads: null   # CPU threads of the Chamfer engine (null: all CPUs of this process)
 n_points: 2048
 normalization: unit_cube   # the paper's; unit_sphere as in PointFlow
 seed: 0

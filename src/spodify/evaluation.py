@@ -51,8 +51,11 @@ class EvaluateConfig:
     num_samples: generated shapes to score (None: as many as references, the protocol);
     n_points: points per shape; normalization: unit_cube (paper) | unit_sphere;
     max_references: cap on references (None: all); emd: also EMD metrics (slow);
-    novelty_train: training shapes that shape novelty searches (None: max(4 × references, 256);
-    0: no novelty, which saves the largest Chamfer matrix in a sweep of many runs).
+    novelty_train: training shapes that shape novelty searches (None: all of them, the paper's
+    protocol; N: the first N; 0: no novelty, which saves the largest Chamfer matrix in a sweep);
+    chamfer_threads: CPU threads of the Chamfer engine (None: all CPUs of this process);
+    finished Chamfer matrices (and the tiles of an interrupted one) are kept under
+    <cache_dir>/chamfer, keyed by the clouds' bytes, so a rerun or a resumed run reuses them.
     """
 
     run_dir: Optional[str] = None
@@ -64,6 +67,7 @@ class EvaluateConfig:
     num_samples: Optional[int] = None
     max_references: Optional[int] = None
     novelty_train: Optional[int] = None
+    chamfer_threads: Optional[int] = None
     n_points: int = 2048
     normalization: str = "unit_cube"
     seed: int = 0
@@ -128,14 +132,15 @@ def evaluate_sets(
     r_pc, _ = pointclouds(references, cfg.n_points, cfg.seed + 1_000_003, cfg.normalization, "points: references")
     if len(s_pc) == 0:
         raise ValueError("every generated shape is empty: nothing to evaluate")
-    gm = generation_metrics(s_pc, r_pc, device=device, progress=cfg.progress, emd=cfg.emd)
+    chamfer = dict(threads=cfg.chamfer_threads, resume_dir=Path(cfg.cache_dir) / "chamfer")
+    gm = generation_metrics(s_pc, r_pc, device=device, progress=cfg.progress, emd=cfg.emd, **chamfer)
     result: dict[str, Any] = {k: gm[k] for k in gm if not isinstance(gm[k], np.ndarray)}
     result.update({k: quality[k] for k in ("single_component", "watertight", "mean_components", "with_floaters", "n_empty")})
     result["num_samples"] = len(samples)
     result["num_references"] = len(references)
     if train is not None and len(train):
         t_pc, _ = pointclouds(train, cfg.n_points, cfg.seed + 2_000_003, cfg.normalization, "points: training")
-        nov = novelty(s_pc, t_pc, device=device, progress=cfg.progress)
+        nov = novelty(s_pc, t_pc, device=device, progress=cfg.progress, **chamfer)
         d = nov["distances"]
         result.update({"novelty_median": float(np.median(d)), "novelty_mean": float(np.mean(d)), "novelty_min": float(np.min(d))})
         novelty_histogram(d, out_dir / "novelty.png")
@@ -304,7 +309,7 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
     files = gen["meshes"][:n]
     samples = [trimesh.load(sample_dir / f, force="mesh", process=False) if f else None for f in files]
     refs = _source_meshes(artifact.meta, ref_ids, "references")
-    n_train = max(len(refs) * 4, 256) if cfg.novelty_train is None else int(cfg.novelty_train)
+    n_train = len(artifact.ids) if cfg.novelty_train is None else int(cfg.novelty_train)
     train = _source_meshes(artifact.meta, artifact.ids[:n_train], "training shapes") if n_train > 0 else None
     extra = {"run_dir": str(run_dir), "d": module.d, "artifact": str(artifact.root), **efficiency_row(run_dir, artifact.meta, module.d)}
     out = Path(cfg.out_dir or run_dir / "eval")

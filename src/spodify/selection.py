@@ -142,7 +142,8 @@ def chamfer_matrix(
     strip saved when done (and the progress bar advanced), so an interrupted run resumes. Strip [a, b) holds D[a:b, a:]: its diagonal block from the upper triangle
     only, its right part as a rectangle: N(N−1)/2 pairs in all, no pair twice.
     """
-    from spodify.metrics import pairwise_chamfer
+    from spodify.metrics import cloud_index, pairwise_chamfer
+    from spodify.metrics.chamfer import resolve_device
 
     n = len(keys)
     if not callable(clouds):
@@ -161,6 +162,8 @@ def chamfer_matrix(
     X = clouds() if callable(clouds) else clouds
     if X.shape[0] != n or (n_points is not None and X.shape[1] != n_points):
         raise ValueError(f"clouds of shape {X.shape} for {n} keys and {n_points} points")
+    # the kdtree engine indexes every cloud once for all strips; torch on a GPU takes the clouds
+    src = X if resolve_device(device).type == "cuda" else cloud_index(X)
     D = np.zeros((n, n), dtype=np.float64)
     block_rows = int(block_rows) if block_rows else max(1, min(64, 4096 // max(n, 1)))
     strips = [(a, min(n, a + block_rows)) for a in range(0, n, block_rows)]
@@ -173,9 +176,9 @@ def chamfer_matrix(
                 bar.update(pairs)
                 continue
             if b - a > 1:
-                D[a:b, a:b] = np.triu(pairwise_chamfer(X[a:b], device=device, progress=False), 1)
+                D[a:b, a:b] = np.triu(pairwise_chamfer(src[a:b], device=device, progress=False), 1)
             if b < n:
-                D[a:b, b:] = pairwise_chamfer(X[a:b], X[b:], device=device, progress=False)
+                D[a:b, b:] = pairwise_chamfer(src[a:b], src[b:], device=device, progress=False)
             if path is not None:
                 atomic_save_npy(path, D[a:b, a:])
             bar.update(pairs)

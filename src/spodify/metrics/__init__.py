@@ -1,14 +1,15 @@
 """Evaluation of generated shapes, following PointFlow's ``metrics/evaluation_metrics.py``.
 
-* :mod:`.chamfer`: Chamfer distance (squared NN distances, both directions summed),
-  batched in torch on CPU or CUDA; exact / Sinkhorn EMD.
+* :mod:`.chamfer`: Chamfer distance (squared NN distances, both directions summed):
+  an exact nearest-neighbour engine on CPU (:mod:`.nn_kernels`, numba) and batched
+  brute force in torch for GPUs; exact / Sinkhorn EMD.
 * :mod:`.generation`: MMD (× 10³), COV (%), 1-NNA (%), JSD (bits) and shape novelty.
 * :mod:`.pointclouds`: area-uniform surface sampling and unit-cube / unit-sphere
   normalisation.
 * :mod:`.mesh_quality`: connected components, watertightness, floaters.
 """
 
-from .chamfer import chamfer_distance, pairwise_chamfer, pairwise_emd
+from .chamfer import CloudIndex, chamfer_distance, cloud_index, pairwise_chamfer, pairwise_emd
 from .generation import (
     generation_metrics,
     jsd_between_point_cloud_sets,
@@ -24,7 +25,9 @@ from .mesh_quality import mesh_components, mesh_quality
 from .pointclouds import meshes_to_pointclouds, normalize_unit_cube, normalize_unit_sphere, sample_surface
 
 __all__ = [
+    "CloudIndex",
     "chamfer_distance",
+    "cloud_index",
     "pairwise_chamfer",
     "pairwise_emd",
     "generation_metrics",

@@ -329,7 +329,7 @@ def pairwise_chamfer(
         resume_dir: kdtree only: every finished tile is saved below this folder and an
             interrupted call with the same clouds resumes from them; the finished matrix
             is kept there as ``<digest>.npy`` (digest of the clouds' bytes) and returned
-            by later calls without any computation.
+            by later calls without any computation. Ignored by the torch engine.
         batch_size: torch: pairs per step (default: as many full ``P x Q`` matrices as
             fit the tile, at least 1 with one torch thread, else twice the thread count;
             at least 64 on CUDA; at most 4096).
@@ -356,8 +356,6 @@ def pairwise_chamfer(
         return _kd_matrix(ix, iy, threads=threads, progress=progress, desc=desc, resume_dir=resume_dir, tile=32)
     if indexed:
         raise ValueError("the torch engine needs point clouds, not a CloudIndex")
-    if resume_dir is not None:
-        raise ValueError("resume_dir is supported by the kdtree engine only")
     x = _as_clouds(X, "X")
     symmetric = Y is None
     y = x if symmetric else _as_clouds(Y, "Y")

@@ -54,7 +54,7 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.stats import entropy
 
-from .chamfer import ArrayLike, _as_clouds, pairwise_chamfer, pairwise_emd
+from .chamfer import ArrayLike, _as_clouds, cloud_index, pairwise_chamfer, pairwise_emd, resolve_device
 
 __all__ = [
     "mmd_cov",
@@ -210,13 +210,18 @@ def generation_metrics(
     jsd_resolution: int = 28,
     dtype: torch.dtype = torch.float32,
     return_matrices: bool = False,
+    engine: Literal["auto", "kdtree", "torch"] = "auto",
+    threads: int | None = None,
+    resume_dir: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
     """The paper's generation metrics between generated and reference clouds.
 
     Args:
         samples: ``(N, P, 3)`` generated clouds; references: ``(M, P, 3)`` test clouds,
             both normalised the same way (paper: unit cube, ``[-0.5, 0.5]³``).
-        batch_size, device, dtype: forwarded to :func:`pairwise_chamfer`.
+        batch_size, device, dtype, engine, threads, resume_dir: forwarded to
+            :func:`pairwise_chamfer` (the kdtree engine indexes each set once for all
+            three matrices).
         progress: tqdm bars for the three distance matrices.
         emd: also compute MMD/COV/1-NNA with EMD (slow: ~0.8 s per 2048-point pair
             with ``emd_method="exact"``; ``"sinkhorn"`` is a biased approximation).
@@ -233,10 +238,12 @@ def generation_metrics(
     r = _as_clouds(references, "references")
     if s.shape[1] != r.shape[1]:
         raise ValueError(f"samples have {s.shape[1]} points per cloud, references {r.shape[1]}")
-    kw = dict(batch_size=batch_size, device=device, progress=progress, dtype=dtype)
-    d_sr = pairwise_chamfer(s, r, desc="CD samples x refs", **kw)
-    d_ss = pairwise_chamfer(s, desc="CD samples x samples", **kw)
-    d_rr = pairwise_chamfer(r, desc="CD refs x refs", **kw)
+    kw = dict(batch_size=batch_size, device=device, progress=progress, dtype=dtype, engine=engine,
+              threads=threads, resume_dir=resume_dir)
+    cs, cr = _chamfer_inputs(s, r, engine, device)
+    d_sr = pairwise_chamfer(cs, cr, desc="CD samples x refs", **kw)
+    d_ss = pairwise_chamfer(cs, desc="CD samples x samples", **kw)
+    d_rr = pairwise_chamfer(cr, desc="CD refs x refs", **kw)
     out: dict[str, Any] = metrics_from_distances(d_ss, d_sr, d_rr, "cd", 1e3)
     out["jsd"] = jsd_between_point_cloud_sets(s, r, jsd_resolution)
     out.update({"N": int(s.shape[0]), "M": int(r.shape[0]), "P": int(s.shape[1])})
@@ -253,6 +260,14 @@ def generation_metrics(
     return out
 
 
+def _chamfer_inputs(a: torch.Tensor, b: torch.Tensor, engine: str, device) -> tuple:
+    """The clouds themselves for the torch engine; their k-d indexes (built once, used
+    by several matrices) for the kdtree engine."""
+    if engine == "torch" or (engine == "auto" and resolve_device(device).type == "cuda"):
+        return a, b
+    return cloud_index(a), cloud_index(b)
+
+
 def novelty(
     sample_pcs: ArrayLike,
     train_pcs: ArrayLike,
@@ -261,19 +276,25 @@ def novelty(
     device: str | torch.device | None = None,
     progress: bool = True,
     dtype: torch.dtype = torch.float32,
+    engine: Literal["auto", "kdtree", "torch"] = "auto",
+    threads: int | None = None,
+    resume_dir: str | os.PathLike[str] | None = None,
 ) -> dict[str, np.ndarray]:
     """Shape novelty (paper Fig. "shape novelty", after MeshGPT): each sample's CD to
     its nearest training shape.
 
     Args:
         sample_pcs: ``(N, P, 3)``; train_pcs: ``(T, P, 3)``, normalised alike.
+        batch_size, device, dtype, engine, threads, resume_dir: see
+            :func:`pairwise_chamfer`.
 
     Returns:
         ``{"distances": (N,) float64 CD (squared length units), "indices": (N,) int64
         index of the nearest training shape (lowest index on ties)}``.
     """
-    d = pairwise_chamfer(sample_pcs, train_pcs, batch_size=batch_size, device=device,
-                         progress=progress, dtype=dtype, desc="CD samples x train")
+    d = pairwise_chamfer(sample_pcs, train_pcs, batch_size=batch_size, device=device, progress=progress,
+                         dtype=dtype, engine=engine, threads=threads, resume_dir=resume_dir,
+                         desc="CD samples x train")
     idx = d.argmin(axis=1).astype(np.int64)
     return {"distances": d[np.arange(len(d)), idx], "indices": idx}
 
