@@ -93,10 +93,10 @@ def test_chamfer_on_surface_samples_2048_points():
 def test_chamfer_blocking_does_not_change_results():
     rng = np.random.default_rng(1)
     X, Y = rand_clouds(rng, 7, 130), rand_clouds(rng, 3, 90)
-    base = pairwise_chamfer(X, Y, progress=False, dtype=torch.float64)
+    base = pairwise_chamfer(X, Y, progress=False, dtype=torch.float64, engine="torch")
     for bs, mb in [(1, 1), (2, 8 * 90 * 7), (5, 10**9), (64, 4096)]:  # incl. 1-point chunks, partial chunks
         np.testing.assert_allclose(
-            pairwise_chamfer(X, Y, batch_size=bs, max_block_bytes=mb, progress=False, dtype=torch.float64),
+            pairwise_chamfer(X, Y, batch_size=bs, max_block_bytes=mb, progress=False, dtype=torch.float64, engine="torch"),
             base, rtol=1e-12)
 
 

@@ -59,7 +59,7 @@ def resolve_device(device: str | torch.device | None) -> torch.device:
 
 
 def _as_clouds(x: ArrayLike, name: str) -> torch.Tensor:
-    t = torch.as_tensor(x) if not isinstance(x, torch.Tensor) else x.detach()
+    t = torch.as_tensor(np.ascontiguousarray(x)) if not isinstance(x, torch.Tensor) else x.detach()
     if t.ndim != 3 or t.shape[-1] != 3 or t.shape[0] < 1 or t.shape[1] < 1:
         raise ValueError(f"{name} must have shape (N, P, 3) with N, P >= 1, got {tuple(t.shape)}")
     if not torch.isfinite(t).all():
