@@ -1,17 +1,27 @@
-"""Pairwise Chamfer: spodify's batched torch kernel vs point-cloud-utils' KD-trees per pair.
+"""Pairwise Chamfer engines on the same clouds, and the paper's whole evaluation protocol.
 
-    python benchmarks/metrics.py [--sizes 100 500] [--points 2048] [--threads 1 2]
-                                 [--kdtree-pairs 300] [--device cpu]
+    python benchmarks/metrics.py [--samples 500] [--train 1000] [--pairs 40] [--threads 1 2]
+                                 [--points 2048] [--no-protocol] [--no-progress]
 
-For each size n it builds n + n clouds sampled from procedural shapes (boxes, spheres,
-cylinders, capsules with random proportions, unit-cube normalised), times
-``pairwise_chamfer(X, Y)`` over all n × n pairs, and times point-cloud-utils'
-``k_nearest_neighbors`` (a KD-tree per call, squared distances, both directions: the
-same Chamfer definition) on a random sample of pairs, extrapolated to n × n. It also
-checks that both agree on the sampled pairs. Prints one table row per (threads, n),
-each as soon as it is measured. Wall time depends on whatever else runs on the
-machine, so the process CPU time of the torch run is printed too (with one thread and
-an idle machine the two agree), and the load average with each row.
+Clouds: ``2 * samples + train`` shapes (boxes, spheres, cylinders, capsules with random
+proportions and rotations, unit-cube normalised), ``points`` each.
+
+1. ms per pair on ``pairs x pairs`` sample-reference pairs, for every thread count, of
+   * ``kdtree``: this project's exact engine (``pairwise_chamfer(engine="kdtree")``, index
+     built once per cloud, its build time reported apart);
+   * ``cKDTree``: scipy's ``cKDTree`` built once per cloud, one ``query(k=1)`` per
+     direction (``workers`` = threads);
+   * ``torch``: the project's torch path on CPU (``engine="torch"``, batched
+     ``baddbmm``-style expansion with min-reduction; ``torch.set_num_threads``) and
+     ``torch.cdist`` per pair (squared, min both ways).
+   Each with the process CPU time, so a loaded machine can be told from a slow engine.
+2. Agreement of all of them with PointFlow's reference formulas (``distChamfer``:
+   ``P = rx.t() + ry - 2 zz``, ``dl.mean(1) + dr.mean(1)``, here in float64) on the same
+   pairs: max relative difference.
+3. The protocol (unless ``--no-protocol``): ``generation_metrics`` (1-NNA over the joint
+   set: sample x reference, sample x sample, reference x reference; MMD, COV, JSD) and
+   ``novelty`` against all ``train`` shapes, with the kdtree engine on the default
+   threads; wall time, CPU time and the load average before and after.
 """
 
 from __future__ import annotations
@@ -24,7 +34,8 @@ import numpy as np
 import torch
 import trimesh
 
-from spodify.metrics import meshes_to_pointclouds, pairwise_chamfer
+from spodify.metrics import cloud_index, generation_metrics, meshes_to_pointclouds, novelty, pairwise_chamfer
+from spodify.metrics.chamfer import default_threads
 
 
 def shapes(n: int, seed: int) -> list[trimesh.Trimesh]:
@@ -46,63 +57,111 @@ def shapes(n: int, seed: int) -> list[trimesh.Trimesh]:
     return out
 
 
-def pcu_chamfer(a: np.ndarray, b: np.ndarray, threads: int) -> float:
-    import point_cloud_utils as pcu
+def pointflow_cd(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """PointFlow's ``distChamfer`` + ``dl.mean(dim=1) + dr.mean(dim=1)`` for pairs
+    ``x[k], y[k]`` (float64)."""
+    a = torch.from_numpy(np.asarray(x, np.float64))
+    b = torch.from_numpy(np.asarray(y, np.float64))
+    xx, yy, zz = torch.bmm(a, a.transpose(2, 1)), torch.bmm(b, b.transpose(2, 1)), torch.bmm(a, b.transpose(2, 1))
+    idx = torch.arange(a.shape[1])
+    rx = xx[:, idx, idx].unsqueeze(1).expand_as(xx)
+    ry = yy[:, idx, idx].unsqueeze(1).expand_as(yy)
+    P = rx.transpose(2, 1) + ry - 2 * zz
+    return (P.min(1)[0].mean(1) + P.min(2)[0].mean(1)).numpy()
 
-    nt = 0 if threads == 1 else threads  # 0 = serial in point-cloud-utils
-    dab, _ = pcu.k_nearest_neighbors(a, b, 1, squared_distances=True, num_threads=nt)
-    dba, _ = pcu.k_nearest_neighbors(b, a, 1, squared_distances=True, num_threads=nt)
-    return float(np.mean(dab) + np.mean(dba))
+
+def timed(fn):
+    t, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - t, time.process_time() - c
+
+
+def ckdtree_matrix(X: np.ndarray, Y: np.ndarray, trees_x, trees_y, workers: int) -> np.ndarray:
+    D = np.empty((len(X), len(Y)))
+    for i in range(len(X)):
+        for j in range(len(Y)):
+            da, _ = trees_y[j].query(X[i], k=1, workers=workers)
+            db, _ = trees_x[i].query(Y[j], k=1, workers=workers)
+            D[i, j] = np.mean(da * da) + np.mean(db * db)
+    return D
+
+
+def cdist_matrix(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    tx, ty = torch.from_numpy(X), torch.from_numpy(Y)
+    D = np.empty((len(X), len(Y)))
+    with torch.inference_mode():
+        for i in range(len(X)):
+            for j in range(len(Y)):
+                d = torch.cdist(tx[i], ty[j]).square_()
+                D[i, j] = float(d.min(1)[0].double().mean() + d.min(0)[0].double().mean())
+    return D
+
+
+def load() -> str:
+    return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[100, 500])
+    ap.add_argument("--samples", type=int, default=500, help="samples = references of the protocol")
+    ap.add_argument("--train", type=int, default=1000, help="training shapes for novelty")
+    ap.add_argument("--pairs", type=int, default=40, help="per-pair timings on pairs x pairs")
     ap.add_argument("--points", type=int, default=2048)
-    ap.add_argument("--threads", type=int, nargs="+", default=[torch.get_num_threads()])
-    ap.add_argument("--kdtree-pairs", type=int, default=300, help="pairs timed for point-cloud-utils")
-    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--no-protocol", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args()
+    from scipy.spatial import cKDTree
 
-    n_max = max(args.sizes)
-    t0 = time.perf_counter()
-    pcs = meshes_to_pointclouds(shapes(2 * n_max, seed=0), n_points=args.points, seed=0,
-                                progress=not args.no_progress)
-    print(f"sampled {2 * n_max} clouds of {args.points} points in {time.perf_counter() - t0:.1f} s")
-    X_all, Y_all = pcs[:n_max], pcs[n_max:]
-    rng = np.random.default_rng(1)
-    rng = np.random.default_rng(1)
-    dev = args.device if args.device != "cpu" else f"cpu ({os.cpu_count()} cores)"
-    print(f"pairwise Chamfer, {args.points} points per cloud, device {dev}, torch {torch.__version__}")
-    head = (f"{'threads':>7} {'n x n':>9} {'pairs':>8} {'torch s':>9} {'ms/pair':>8} {'cpu s':>8} "
-            f"{'pcu s (est)':>12} {'ms/pair':>8} {'pcu/torch':>10} {'max rel diff':>13} {'load avg':>9}")
-    print(head)
-    print("-" * len(head), flush=True)
-    best = float("inf")
+    n_all = 2 * args.samples + args.train
+    pcs, dt, _ = timed(lambda: meshes_to_pointclouds(shapes(n_all, seed=0), n_points=args.points, seed=0,
+                                                      progress=not args.no_progress))
+    print(f"sampled {n_all} clouds of {args.points} points in {dt:.1f} s; {os.cpu_count()} CPUs, "
+          f"default threads {default_threads()}, torch {torch.__version__}", flush=True)
+    S, R, T = pcs[: args.samples], pcs[args.samples : 2 * args.samples], pcs[2 * args.samples :]
+    k = min(args.pairs, args.samples)
+    X, Y = S[:k], R[:k]
+    pairs = k * k
+    cloud_index(X[:2])  # compile the kernels (cached on disk after the first run)
+    pairwise_chamfer(cloud_index(X[:2]), cloud_index(Y[:2]), progress=False)
+    ix, t_ix, _ = timed(lambda: cloud_index(X))
+    iy = cloud_index(Y)
+    ref = np.stack([pointflow_cd(np.repeat(X[i : i + 1], k, axis=0), Y) for i in range(k)])  # one row at a time
+    X64, Y64 = X.astype(np.float64), Y.astype(np.float64)
+    trees_x = [cKDTree(p) for p in X64]
+    trees_y = [cKDTree(p) for p in Y64]
+    print(f"\nper pair, {k} x {k} = {pairs} pairs, {args.points} points; kdtree index {1e3 * t_ix / k:.2f} ms per cloud (once)")
+    head = f"{'engine':>28} {'threads':>7} {'ms/pair':>8} {'CPU ms/pair':>11} {'max rel diff vs PointFlow':>26} {'load 1/5/15':>14}"
+    print(head + "\n" + "-" * len(head), flush=True)
     for threads in args.threads:
         torch.set_num_threads(threads)
-        for n in args.sizes:
-            X, Y = X_all[:n], Y_all[:n]
-            t, c = time.perf_counter(), time.process_time()
-            D = pairwise_chamfer(X, Y, device=args.device, progress=not args.no_progress,
-                                 desc=f"torch {n}x{n}, {threads} thr")
-            t_torch, c_torch = time.perf_counter() - t, time.process_time() - c
-            k = min(args.kdtree_pairs, n * n)
-            flat = rng.choice(n * n, size=k, replace=False)
-            t = time.perf_counter()
-            vals = [pcu_chamfer(X[f // n], Y[f % n], threads) for f in flat]
-            t_pcu = (time.perf_counter() - t) / k * n * n
-            rel = float(np.max(np.abs(np.asarray(vals) / D[flat // n, flat % n] - 1.0)))
-            pairs = n * n
-            best = min(best, t_torch / pairs)
-            print(f"{threads:>7} {f'{n}x{n}':>9} {pairs:>8} {t_torch:>9.1f} {1e3 * t_torch / pairs:>8.2f} "
-                  f"{c_torch:>8.1f} {t_pcu:>12.1f} {1e3 * t_pcu / pairs:>8.2f} {t_pcu / t_torch:>10.2f} "
-                  f"{rel:>13.1e} {os.getloadavg()[0]:>9.2f}", flush=True)
-    n = max(args.sizes)
-    full = n * n + n * (n - 1)
-    print(f"\ngeneration_metrics with {n} samples and {n} references needs {full} pairs "
-          f"(N x M plus two upper triangles): about {best * full / 60:.1f} min at the best rate above")
+        rows = [
+            ("kdtree (this engine)", lambda: pairwise_chamfer(ix, iy, threads=threads, progress=False)),
+            ("scipy cKDTree (prebuilt)", lambda: ckdtree_matrix(X64, Y64, trees_x, trees_y, threads)),
+            ("torch engine (batched bmm)", lambda: pairwise_chamfer(X, Y, engine="torch", device="cpu", progress=False)),
+            ("torch.cdist per pair", lambda: cdist_matrix(X, Y)),
+        ]
+        for name, fn in rows:
+            D, wall, cpu = timed(fn)
+            rel = float(np.max(np.abs(D / ref - 1.0)))
+            print(f"{name:>28} {threads:>7} {1e3 * wall / pairs:>8.3f} {1e3 * cpu / pairs:>11.3f} {rel:>26.1e} {load():>14}", flush=True)
+    torch.set_num_threads(1)
+    if args.no_protocol:
+        return
+    n = args.samples
+    full = n * n + n * (n - 1) + n * args.train
+    print(f"\nprotocol: {n} samples x {n} references (1-NNA, MMD, COV, JSD) + novelty against {args.train} "
+          f"training shapes = {full} pairs, kdtree engine, {default_threads()} threads; load before {load()}", flush=True)
+    t, c = time.perf_counter(), time.process_time()
+    gm = generation_metrics(S, R, progress=not args.no_progress)
+    t_gm = time.perf_counter() - t
+    nov = novelty(S, T, progress=not args.no_progress)
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    print(f"generation metrics {t_gm:.0f} s, novelty {wall - t_gm:.0f} s: total {wall:.0f} s wall "
+          f"({wall / 60:.1f} min, {1e3 * wall / full:.3f} ms/pair), {cpu:.0f} s CPU; load after {load()}")
+    print(f"MMD-CD x1e3 {gm['mmd_cd']:.3f}, COV {gm['cov_cd']:.1f} %, 1-NNA {gm['nna_cd']:.1f} %, JSD {gm['jsd']:.4f}, "
+          f"novelty median {np.median(nov['distances']):.3e}")
+
 
 if __name__ == "__main__":
     main()

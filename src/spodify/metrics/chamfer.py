@@ -148,7 +148,8 @@ class CloudIndex:
     :mod:`spodify.metrics.nn_kernels`).
 
     Attributes:
-        pts: ``(N, 3, P)`` points in leaf order (float32 for float32 input, else float64).
+        pts: ``(N, 3, L S)`` points in leaf order, ``S`` slots per leaf (a leaf with fewer
+            points repeats its first one); float32 for float32 input, else float64.
         nodes: ``(N, 6, 2L)`` float64 node boxes, heap order (root 1, leaves L..2L-1).
         starts: ``(L + 1,)`` int64 leaf boundaries, the same for every cloud.
     """
@@ -185,11 +186,11 @@ def default_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def cloud_index(X: ArrayLike | CloudIndex, leaf_size: int = 16) -> CloudIndex:
+def cloud_index(X: ArrayLike | CloudIndex) -> CloudIndex:
     """Build the k-d leaves of every cloud of ``X (N, P, 3)`` (an index passes through).
 
-    float32 clouds stay float32 (every distance is still computed in float64, where the
-    difference of two float32 numbers is exact); any other dtype becomes float64.
+    float32 clouds stay float32 (distances in float32, sums in float64; see the module
+    docstring for the error bound); any other dtype becomes float64.
     """
     from . import nn_kernels
 
@@ -197,8 +198,8 @@ def cloud_index(X: ArrayLike | CloudIndex, leaf_size: int = 16) -> CloudIndex:
         return X
     x = _as_clouds(X, "X").cpu().numpy()
     x = np.ascontiguousarray(x if x.dtype in (np.float32, np.float64) else x.astype(np.float64))
-    starts = nn_kernels.leaf_starts(x.shape[1], leaf_size)
-    pts = np.empty((x.shape[0], 3, x.shape[1]), dtype=x.dtype)
+    starts = nn_kernels.leaf_starts(x.shape[1], nn_kernels.S)
+    pts = np.empty((x.shape[0], 3, nn_kernels.S * (len(starts) - 1)), dtype=x.dtype)
     nodes = np.empty((x.shape[0], 6, 2 * (len(starts) - 1)), dtype=np.float64)
     nn_kernels.build_index(x, starts, pts, nodes)
     return CloudIndex(pts, nodes, starts)
@@ -353,6 +354,8 @@ def pairwise_chamfer(
     if engine == "kdtree":
         ix = cloud_index(X)
         iy = None if Y is None else cloud_index(Y)
+        if iy is not None and ix.pts.dtype != iy.pts.dtype:  # one kernel dtype: float64
+            ix, iy = (CloudIndex(i.pts.astype(np.float64), i.nodes, i.starts) for i in (ix, iy))
         return _kd_matrix(ix, iy, threads=threads, progress=progress, desc=desc, resume_dir=resume_dir, tile=32)
     if indexed:
         raise ValueError("the torch engine needs point clouds, not a CloudIndex")

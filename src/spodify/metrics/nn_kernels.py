@@ -36,6 +36,7 @@ import numpy as np
 # nnan/ninf/nsz let LLVM vectorise the min reductions (inputs are checked finite);
 # no reassociation, so sums are summed in order.
 _JIT = dict(nogil=True, cache=True, error_model="numpy", fastmath={"nnan", "ninf", "nsz"})
+S = 16  # slots per leaf: a compile-time trip count, so the distance loops are unrolled and vectorised
 
 
 def leaf_starts(p: int, leaf_size: int) -> np.ndarray:
@@ -51,7 +52,7 @@ def leaf_starts(p: int, leaf_size: int) -> np.ndarray:
 
 @nb.njit(**_JIT)
 def _build_one(x, starts, pts, node) -> None:
-    """One cloud ``x (P, 3)`` -> ``pts (3, P)`` in leaf order, ``node (6, 2L)`` boxes."""
+    """One cloud ``x (P, 3)`` -> ``pts (3, L S)`` leaf slots, ``node (6, 2L)`` boxes."""
     p = x.shape[0]
     perm = np.arange(p)
     L = starts.shape[0] - 1
@@ -80,14 +81,18 @@ def _build_one(x, starts, pts, node) -> None:
             for k in range(e - s):
                 perm[s + k] = seg[order[k]]
         width //= 2
-    for k in range(p):
-        for c in range(3):
-            pts[c, k] = x[perm[k], c]
+    for leaf in range(L):
+        s0 = starts[leaf]
+        cnt = starts[leaf + 1] - s0
+        for t in range(S):  # slots past the leaf's points repeat its first point
+            q = perm[s0 + t] if t < cnt else perm[s0]
+            for c in range(3):
+                pts[c, leaf * S + t] = x[q, c]
     for leaf in range(L):
         for c in range(3):
             lo = math.inf
             hi = -math.inf
-            for k in range(starts[leaf], starts[leaf + 1]):
+            for k in range(leaf * S, leaf * S + S):
                 v = np.float64(pts[c, k])
                 lo = min(lo, v)
                 hi = max(hi, v)
@@ -103,17 +108,17 @@ def _build_one(x, starts, pts, node) -> None:
 
 @nb.njit(**_JIT)
 def build_index(X, starts, pts, node) -> None:
-    """Clouds ``X (N, P, 3)`` -> points ``pts (N, 3, P)`` in leaf order and node boxes
+    """Clouds ``X (N, P, 3)`` -> leaf slots ``pts (N, 3, L S)`` and node boxes
     ``node (N, 6, 2L)`` float64."""
     for n in range(X.shape[0]):
         _build_one(X[n], starts, pts[n], node[n])
 
 
 @nb.njit(inline="always", **_JIT)
-def _leaf_max(v, s, e) -> float:
-    m = -math.inf
-    for k in range(s, e):
-        m = max(m, v[k])
+def _leaf_max(v, leaf) -> float:
+    m = v[leaf * S]
+    for t in range(1, S):
+        m = max(m, v[leaf * S + t])
     return m
 
 
@@ -169,45 +174,42 @@ def _pgap2(x, y, z, box, k) -> float:
 
 
 @nb.njit(inline="always", **_JIT)
-def _block_pruned(ap, bp, anode, p, bnode, q, a0, a1, b0, b1, ba, bb, need_a, need_b) -> int:
-    """Rows of the A points that B's box q could still improve, then columns of the B
-    points that A's box p could still improve; returns the distances computed."""
-    cnt = 0
-    if need_a:
-        for a in range(a0, a1):
-            x = np.float64(ap[0, a])
-            y = np.float64(ap[1, a])
-            z = np.float64(ap[2, a])
-            m = ba[a]
-            if _pgap2(x, y, z, bnode, q) >= m:
-                continue
-            for b in range(b0, b1):
-                dx = x - np.float64(bp[0, b])
-                dy = y - np.float64(bp[1, b])
-                dz = z - np.float64(bp[2, b])
-                d = dx * dx + dy * dy + dz * dz
-                m = min(m, d)
-                bb[b] = min(bb[b], d)
-            ba[a] = m
-            cnt += b1 - b0
-    if need_b:
-        for b in range(b0, b1):
-            x = np.float64(bp[0, b])
-            y = np.float64(bp[1, b])
-            z = np.float64(bp[2, b])
-            m = bb[b]
-            if _pgap2(x, y, z, anode, p) >= m:
-                continue
-            for a in range(a0, a1):
-                dx = x - np.float64(ap[0, a])
-                dy = y - np.float64(ap[1, a])
-                dz = z - np.float64(ap[2, a])
-                d = dx * dx + dy * dy + dz * dz
-                m = min(m, d)
-                ba[a] = min(ba[a], d)
-            bb[b] = m
-            cnt += a1 - a0
-    return cnt
+def _rows(ap, bp, i, j, ba) -> int:
+    """Lower ``ba`` of the S points of A's leaf i by their distances to the S points of
+    B's leaf j. Written so that LLVM vectorises the loop over A's points (8 lanes of
+    float32): leaf views (indices from ``range(S)`` need no wraparound checks), no
+    branch in the loop, and the inner loop only loads and reduces. Returns S * S."""
+    bx = bp[0, j * S : j * S + S]
+    by = bp[1, j * S : j * S + S]
+    bz = bp[2, j * S : j * S + S]
+    ax = ap[0, i * S : i * S + S]
+    ay = ap[1, i * S : i * S + S]
+    az = ap[2, i * S : i * S + S]
+    mm = ba[i * S : i * S + S]
+    for s in range(S):
+        x = ax[s]
+        y = ay[s]
+        z = az[s]
+        m = mm[s]
+        for t in range(S):
+            dx = x - bx[t]
+            dy = y - by[t]
+            dz = z - bz[t]
+            d = dx * dx + dy * dy + dz * dz
+            if d < m:
+                m = d
+        mm[s] = m
+    return S * S
+
+
+@nb.njit(inline="always", **_JIT)
+def _slot_mean(v, starts) -> float:
+    """Mean over the real points (not the padding slots), summed in float64."""
+    total = 0.0
+    for leaf in range(starts.shape[0] - 1):
+        for t in range(starts[leaf + 1] - starts[leaf]):
+            total += np.float64(v[leaf * S + t])
+    return total / starts[starts.shape[0] - 1]
 
 
 @nb.njit(inline="always", **_JIT)
@@ -229,27 +231,23 @@ def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, ua, ub, stack) -> tup
     dual-tree traversal with per-point pruning in leaf blocks. Returns (CD, evals)."""
     LA = asrt.shape[0] - 1
     LB = bsrt.shape[0] - 1
-    P = asrt[LA]
-    Q = bsrt[LB]
-    for k in range(P):
+    for k in range(LA * S):
         ba[k] = math.inf
-    for k in range(Q):
+    for k in range(LB * S):
         bb[k] = math.inf
     evals = 0
     for i in range(LA):
         q = _descend(anode, LA + i, bnode, LB)
-        j = q - LB
-        evals += _block_pruned(ap, bp, anode, LA + i, bnode, q, asrt[i], asrt[i + 1], bsrt[j], bsrt[j + 1], ba, bb, True, False)
+        evals += _rows(ap, bp, i, q - LB, ba)
     for j in range(LB):
         p = _descend(bnode, LB + j, anode, LA)
-        i = p - LA
-        evals += _block_pruned(ap, bp, anode, p, bnode, LB + j, asrt[i], asrt[i + 1], bsrt[j], bsrt[j + 1], ba, bb, False, True)
+        evals += _rows(bp, ap, j, p - LA, bb)
     for i in range(LA):
-        ua[LA + i] = _leaf_max(ba, asrt[i], asrt[i + 1])
+        ua[LA + i] = _leaf_max(ba, i)
     for k in range(LA - 1, 0, -1):
         ua[k] = max(ua[2 * k], ua[2 * k + 1])
     for j in range(LB):
-        ub[LB + j] = _leaf_max(bb, bsrt[j], bsrt[j + 1])
+        ub[LB + j] = _leaf_max(bb, j)
     for k in range(LB - 1, 0, -1):
         ub[k] = max(ub[2 * k], ub[2 * k + 1])
     stack[0, 0] = 1
@@ -272,9 +270,12 @@ def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, ua, ub, stack) -> tup
         if pl and ql:
             i = p - LA
             j = q - LB
-            evals += _block_pruned(ap, bp, anode, p, bnode, q, asrt[i], asrt[i + 1], bsrt[j], bsrt[j + 1], ba, bb, need_a, need_b)
-            _raise_bound(ua, p, _leaf_max(ba, asrt[i], asrt[i + 1]))
-            _raise_bound(ub, q, _leaf_max(bb, bsrt[j], bsrt[j + 1]))
+            if need_a:
+                evals += _rows(ap, bp, i, j, ba)
+                _raise_bound(ua, p, _leaf_max(ba, i))
+            if need_b:
+                evals += _rows(bp, ap, j, i, bb)
+                _raise_bound(ub, q, _leaf_max(bb, j))
             continue
         n = 0
         if not pl and not ql:
@@ -306,13 +307,7 @@ def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, ua, ub, stack) -> tup
             stack[top, 0] = cp[k]
             stack[top, 1] = cq[k]
             top += 1
-    sa = 0.0
-    for k in range(P):
-        sa += ba[k]
-    sb = 0.0
-    for k in range(Q):
-        sb += bb[k]
-    return sa / P + sb / Q, evals
+    return _slot_mean(ba, asrt) + _slot_mean(bb, bsrt), evals
 
 
 @nb.njit(**_JIT)
@@ -321,8 +316,8 @@ def chamfer_pairs(apts, anode, asrt, bpts, bnode, bsrt, ii, jj, out) -> int:
     computed. ``apts (N, 3, P)``, ``anode (N, 6, 2LA)``; B likewise."""
     LA = asrt.shape[0] - 1
     LB = bsrt.shape[0] - 1
-    ba = np.empty(asrt[LA])
-    bb = np.empty(bsrt[LB])
+    ba = np.empty(LA * S, apts.dtype)
+    bb = np.empty(LB * S, bpts.dtype)
     ua = np.empty(2 * LA)
     ub = np.empty(2 * LB)
     stack = np.empty((4 * (2 + 2 * (LA + LB)), 2), np.int64)
