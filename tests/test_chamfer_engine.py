@@ -69,21 +69,34 @@ def test_index_keeps_the_points_and_boxes_bound_them(surface_clouds):
     assert cloud_index(ix) is ix
 
 
-def test_nearest_neighbours_are_the_true_ones(surface_clouds):
-    """Per point, the engine's minimum is exactly the brute-force float64 minimum."""
-    ix = cloud_index(surface_clouds)
+def _pair_minima(ix, i, j):
     L = len(ix.starts) - 1
-    for i, j in [(0, 1), (1, 0), (2, 5), (3, 3), (4, 2)]:
-        ba, bb = np.empty(2048), np.empty(2048)
-        ua, ub = np.empty(2 * L), np.empty(2 * L)
-        stack = np.empty((4 * (2 + 4 * L), 2), np.int64)
-        cd, evals = nn_kernels.pair_chamfer(ix.pts[i], ix.nodes[i], ix.starts, ix.pts[j], ix.nodes[j], ix.starts,
-                                            ba, bb, ua, ub, stack)
-        ra, rb = nn_ref(ix.pts[i].T, ix.pts[j].T)
-        np.testing.assert_array_equal(ba, ra)  # same float64 arithmetic, the same minima
-        np.testing.assert_array_equal(bb, rb)
-        assert cd == pytest.approx(ra.mean() + rb.mean(), rel=1e-15)
-        assert evals < 2048 * 2048 / 4  # it did prune (a brute-force pair is 4.2M distances)
+    ba, bb = np.empty(16 * L, ix.pts.dtype), np.empty(16 * L, ix.pts.dtype)
+    ua, ub = np.empty(2 * L, ix.pts.dtype), np.empty(2 * L, ix.pts.dtype)
+    stack = np.empty((4 * (2 + 4 * L), 2), np.int64)
+    cd, evals = nn_kernels.pair_chamfer(ix.pts[i], ix.nodes[i], ix.starts, ix.pts[j], ix.nodes[j], ix.starts,
+                                        ba, bb, ua, ub, stack)
+    return cd, evals, ba, bb
+
+
+def test_nearest_neighbours_are_the_true_ones(surface_clouds):
+    """Per point, the engine's minimum is the brute-force minimum computed with the same
+    arithmetic, bit for bit: float64 for float64 clouds, float32 for float32 clouds
+    (within 3e-7 relative of the float64 truth: five roundings of 2^-24)."""
+    for dtype in (np.float64, np.float32):
+        ix = cloud_index(surface_clouds.astype(dtype))
+        for i, j in [(0, 1), (1, 0), (2, 5), (3, 3), (4, 2)]:
+            cd, evals, ba, bb = _pair_minima(ix, i, j)  # 2048 = 128 full leaves: no padding slots
+            a, b = ix.pts[i].T, ix.pts[j].T
+            diff = a[:, None, :] - b[None, :, :]  # in the clouds' dtype
+            d = (diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]) + diff[..., 2] * diff[..., 2]
+            np.testing.assert_array_equal(ba, d.min(axis=1))
+            np.testing.assert_array_equal(bb, d.min(axis=0))
+            ra, rb = nn_ref(a, b)  # float64 truth
+            np.testing.assert_allclose(ba, ra, rtol=3e-7, atol=0)
+            np.testing.assert_allclose(bb, rb, rtol=3e-7, atol=0)
+            assert cd == pytest.approx(ra.mean() + rb.mean(), rel=1e-15 if dtype == np.float64 else 3e-7)
+            assert evals < 2048 * 2048 / 2  # it did prune (both directions brute force: 8.4M)
 
 
 def test_kdtree_matches_float64_brute_force_on_random_clouds():
@@ -93,14 +106,15 @@ def test_kdtree_matches_float64_brute_force_on_random_clouds():
     ref = np.array([[cd_ref(a, b) for b in Y] for a in X])
     got = pairwise_chamfer(X, Y, engine="kdtree", progress=False)
     assert got.shape == (5, 4) and got.dtype == np.float64
-    np.testing.assert_allclose(got, ref, rtol=1e-12)
+    np.testing.assert_allclose(got, ref, rtol=1e-6)  # float32 distances, float64 sums
+    np.testing.assert_allclose(pairwise_chamfer(X.astype(np.float64), Y, engine="kdtree", progress=False), ref, rtol=1e-12)
     # tiny clouds, one point, duplicates, a far-away cloud
     A = np.zeros((1, 1, 3))
     B = np.array([[[3.0, 4.0, 0.0], [3.0, 4.0, 0.0], [6.0, 8.0, 0.0]]])
     assert pairwise_chamfer(A, B, engine="kdtree", progress=False)[0, 0] == pytest.approx(25.0 + (25 + 25 + 100) / 3)
     far = X[:2] + np.float32(100.0)
     np.testing.assert_allclose(pairwise_chamfer(X[:2], far, engine="kdtree", progress=False),
-                               [[cd_ref(a, b) for b in far] for a in X[:2]], rtol=1e-12)
+                               [[cd_ref(a, b) for b in far] for a in X[:2]], rtol=1e-6)
 
 
 def test_kdtree_and_torch_agree_to_float_rounding(surface_clouds):
@@ -108,12 +122,15 @@ def test_kdtree_and_torch_agree_to_float_rounding(surface_clouds):
     kd = pairwise_chamfer(X, Y, engine="kdtree", progress=False)
     t64 = pairwise_chamfer(X, Y, engine="torch", device="cpu", dtype=torch.float64, progress=False)
     t32 = pairwise_chamfer(X, Y, engine="torch", device="cpu", progress=False)
-    np.testing.assert_allclose(kd, t64, rtol=1e-10)
+    np.testing.assert_allclose(kd, t64, rtol=1e-6)
     np.testing.assert_allclose(kd, t32, rtol=1e-4)  # float32 expansion |a|^2 + |b|^2 - 2ab
     S = pairwise_chamfer(surface_clouds, engine="kdtree", progress=False)
     assert np.array_equal(S, S.T) and np.all(np.diag(S) == 0)
     np.testing.assert_allclose(S, pairwise_chamfer(surface_clouds, engine="torch", device="cpu",
-                                                   dtype=torch.float64, progress=False), rtol=1e-10)
+                                                   dtype=torch.float64, progress=False), rtol=1e-6)
+    S64 = pairwise_chamfer(surface_clouds.astype(np.float64), engine="kdtree", progress=False)
+    np.testing.assert_allclose(S64, pairwise_chamfer(surface_clouds, engine="torch", device="cpu",
+                                                     dtype=torch.float64, progress=False), rtol=1e-12)
     # identical clouds (a permuted copy) are at distance exactly 0
     perm = surface_clouds[:, np.random.default_rng(1).permutation(2048)]
     assert np.all(np.diag(pairwise_chamfer(surface_clouds, perm, engine="kdtree", progress=False)) == 0.0)
@@ -169,8 +186,8 @@ def test_metrics_and_novelty_equal_on_both_engines(surface_clouds):
     kd = generation_metrics(S, R, engine="kdtree", progress=False, return_matrices=True)
     tc = generation_metrics(S, R, engine="torch", device="cpu", dtype=torch.float64, progress=False, return_matrices=True)
     for key in ("d_sr", "d_ss", "d_rr"):
-        np.testing.assert_allclose(kd[key], tc[key], rtol=1e-10)
+        np.testing.assert_allclose(kd[key], tc[key], rtol=1e-6)
     for key in ("mmd_cd", "cov_cd", "nna_cd"):
-        assert kd[key] == pytest.approx(tc[key], rel=1e-10)
+        assert kd[key] == pytest.approx(tc[key], rel=1e-6)
     nov = novelty(S, surface_clouds[::-1], engine="kdtree", progress=False)
     assert np.array_equal(nov["indices"], [5, 4, 3]) and np.all(nov["distances"] == 0.0)
