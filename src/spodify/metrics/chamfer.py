@@ -9,26 +9,41 @@ with *squared* Euclidean distances, summed over the two directions (not averaged
 Units: squared length. point-cloud-utils' ``chamfer_distance`` is a different
 quantity (plain, not squared, distances).
 
-Implementation: squared distances by the expansion ``|a|^2 + |b|^2 - 2 a.b``, written
-as one matrix product of augmented coordinates ``[-2a, 1, |a|^2] . [b, |b|^2, 1]``,
-in float32 by default; the two nearest-neighbour minima are taken per block and
-clamped at 0 (``clamp(min(d)) == min(clamp(d))``). Blocks of ``B`` pairs times
-``Pc`` points of A by all ``Q`` points of B keep the distance tile under
-``max_block_bytes``; on CPU the default tile (1 MiB per pair in flight) stays in L2,
-which is what makes the reduction fast. Absolute error of a squared distance is about
-``1e-7 * (|a|^2 + |b|^2)``, i.e. ~1e-7 for normalised shapes, against typical CDs of
-1e-4..1e-2; pass ``dtype=torch.float64`` when comparing near-identical clouds.
+Two engines, chosen by ``pairwise_chamfer(engine=...)`` (``"auto"``: torch on CUDA,
+kdtree otherwise); both give the same nearest neighbours, so the same matrices to float
+rounding (tests/test_chamfer_engine.py).
 
-Speed on this project's 2-core CPU (2048 points per cloud, ``benchmarks/metrics.py``):
-with one torch thread about 2.5-2.8 ms per pair at light load (load average ~3), and
-4.0 ms of CPU time per pair (7.5-11 ms wall) while other jobs loaded the machine to
-4-9; point-cloud-utils' KD-trees (one pair at a time, serial) took 15-23 ms per pair
-under the same load. The work is O(P·Q) per pair: ``N × M`` pairs, or
-``N (N - 1) / 2`` for ``Y = None``.
-Threads: the function uses torch's current thread setting and changes nothing global.
-On a *shared* CPU prefer ``torch.set_num_threads(1)``: with two OpenMP threads every
-small op waits for a descheduled partner; measured 30-59 ms per pair with two threads
-versus 7.5-9.5 ms with one, at the same load.
+**kdtree** (CPU, exact; :mod:`spodify.metrics.nn_kernels`): every cloud is indexed once
+(:func:`cloud_index`: balanced k-d leaves of 16 points with tight boxes) and each pair
+is a dual-tree traversal: seeds give every leaf a first bound, then a leaf pair is
+computed only if its box gap is below the largest current minimum of one of its two
+leaves. A skipped pair cannot lower any minimum (its points are at least the gap
+apart), so every minimum is the true nearest-neighbour squared distance. Distances are
+computed directly, ``(a - b)^2`` summed over x, y, z, in the clouds' dtype, and the two
+means are summed in float64. For float32 clouds, with ``u = 2^-24``, each squared
+difference carries at most three roundings and the two additions of non-negative terms
+two more, so ``|d~ - d| <= 5u d = 3e-7 d``; skipped candidates are at least the (float64)
+gap away, which is not below the computed minimum, so every per-point minimum, and hence
+the CD, is within 3e-7 relative of the exact value (well inside 1e-6). Float64 clouds
+are computed in float64. Pairs are grouped in 32 x 32 tiles, run by worker threads
+that take the next tile when they finish one (the kernel releases the GIL), so a
+thread that a shared machine deschedules delays only its own tile; with
+``resume_dir`` every finished tile is kept and an interrupted call resumes.
+
+**torch** (GPU; also runs on CPU): brute force, squared distances by the expansion
+``|a|^2 + |b|^2 - 2 a.b``, written as one batched matrix product of augmented
+coordinates ``[-2a, 1, |a|^2] . [b, |b|^2, 1]``, in float32 by default; the two
+nearest-neighbour minima are taken per block and clamped at 0
+(``clamp(min(d)) == min(clamp(d))``). Blocks of ``B`` pairs times ``Pc`` points of A by
+all ``Q`` points of B keep the distance tile under ``max_block_bytes``. Absolute error
+of a squared distance is about ``1e-7 * (|a|^2 + |b|^2)``, i.e. ~1e-7 for normalised
+shapes, against typical CDs of 1e-4..1e-2; pass ``dtype=torch.float64`` when comparing
+near-identical clouds. It uses torch's current thread setting and changes nothing
+global; on a shared CPU two OpenMP threads collapse (every small op waits for a
+descheduled partner), which is why the CPU default is the kdtree engine.
+
+Timings of both: docs/performance.md (``benchmarks/metrics.py``). The work is
+``N x M`` pairs, or ``N (N - 1) / 2`` for ``Y = None``.
 """
 
 from __future__ import annotations

@@ -1,29 +1,30 @@
 """Compiled (numba) kernels of the exact nearest-neighbour Chamfer engine; see
-:mod:`spodify.metrics.chamfer`.
+:mod:`spodify.metrics.chamfer` (which also bounds the float32 rounding error).
 
-Index of one cloud (built once, reused for every pair it is in): its points reordered
-into ``L = 2**depth`` leaves of at most ``leaf_size`` points by balanced k-d splits
-(median along the longest side of each node's bounding box, counts ``n // 2`` and
-``n - n // 2``, so every cloud of ``P`` points has the same leaf boundaries
-``starts``), stored as ``pts (3, P)`` (structure of arrays, the input dtype), and the
-tight bounding box of every leaf, ``box (6, L)`` float64 rows ``xlo, ylo, zlo, xhi,
-yhi, zhi``.
+Index of one cloud (built once, reused for every pair it is in): its ``P`` points split
+by balanced k-d splits (median along the longest side of each node's bounding box,
+counts ``n // 2`` and ``n - n // 2``, so every cloud of ``P`` points has the same leaf
+boundaries ``starts``) into ``L = 2**depth`` leaves of at most ``S = 16`` points, stored
+as ``pts (3, L S)`` in the input dtype, leaf ``l`` in slots ``[l S, l S + S)`` (a leaf of
+fewer points repeats its first point in the spare slots; padding never enters a mean),
+and the tight boxes of all nodes, ``node (6, 2L)`` float64 rows ``xlo, ylo, zlo, xhi, yhi,
+zhi`` in heap order (root 1, children of ``k`` at ``2k``, ``2k + 1``, leaf ``l`` at ``L + l``).
 
-One pair (A, B) by leaf blocks: a block ``(i, j)`` computes every squared distance
-between the points of leaf ``i`` of A and leaf ``j`` of B, in float64 (the
-coordinate differences of float32 inputs are exact in float64), and lowers both the
-row minima ``ba`` (A's points) and the column minima ``bb`` (B's points).
+One pair (A, B), both directions in one traversal, ``ba`` / ``bb`` the current minima of
+A's / B's points and ``ua[k]`` / ``ub[k]`` their maxima over node ``k``:
 
-1. Seeds: for every leaf of A the block with the B leaf of nearest box centre, and
-   for every leaf of B the block with the A leaf of nearest box centre.
-2. Pruning: every other block ``(i, j)`` is computed only if the squared box-to-box
-   distance ``g(i, j)`` is below ``ua[i] = max_{a in i} ba[a]`` or below
-   ``ub[j] = max_{b in j} bb[b]`` (both kept current as blocks finish).
+1. Seeds: every leaf of A against the leaf of B reached by descending B's tree towards
+   the nearer box centre, and the same for every leaf of B: first finite bounds.
+2. Dual-tree traversal from the root pair, nearer child pairs first: a node pair whose
+   squared box gap ``g`` satisfies ``g >= ua[p]`` and ``g >= ub[q]`` is dropped; at a leaf
+   pair, A's points are compared with all of B's if ``g < ua[p]`` and B's with A's if
+   ``g < ub[q]``, and the bounds of both paths to the root are refreshed.
 
-Exactness: if block ``(i, j)`` is skipped then for every ``a`` in ``i`` and ``b`` in
-``j``, ``|a - b|^2 >= g(i, j) >= ua[i] >= ba[a]`` and likewise ``>= bb[b]``: neither
-minimum could have been lowered by it. Hence every minimum is the true
-nearest-neighbour squared distance (ties give the same value).
+Exactness: every point of a dropped pair is at least ``g`` from every point of the other
+node, and ``g`` is not below any current minimum of its node, so no minimum could have
+been lowered; ties give the same value. The leaf loop (16 x 16 distances, no branch, no
+store in the inner loop, leaf views so that indices need no wraparound checks) is the
+form LLVM vectorises; a store or a branch per point in it made it several times slower.
 """
 
 from __future__ import annotations
@@ -158,22 +159,6 @@ def _cdist2(abox, p, bbox, q) -> float:
 
 
 @nb.njit(inline="always", **_JIT)
-def _pgap2(x, y, z, box, k) -> float:
-    """Squared distance from point (x, y, z) to box k."""
-    g = 0.0
-    t = max(box[0, k] - x, x - box[3, k])
-    if t > 0.0:
-        g += t * t
-    t = max(box[1, k] - y, y - box[4, k])
-    if t > 0.0:
-        g += t * t
-    t = max(box[2, k] - z, z - box[5, k])
-    if t > 0.0:
-        g += t * t
-    return g
-
-
-@nb.njit(inline="always", **_JIT)
 def _rows(ap, bp, i, j, ba) -> int:
     """Lower ``ba`` of the S points of A's leaf i by their distances to the S points of
     B's leaf j. Written so that LLVM vectorises the loop over A's points (8 lanes of
@@ -227,8 +212,13 @@ def _descend(anode, p, bnode, LB) -> int:
 
 @nb.njit(**_JIT)
 def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, ua, ub, stack) -> tuple:
-    """Seeds (every leaf against the greedy-nearest leaf of the other tree), then the
-    dual-tree traversal with per-point pruning in leaf blocks. Returns (CD, evals)."""
+    """CD of one pair (seeds, then the dual-tree traversal; see the module docstring).
+
+    ``ap (3, LA S)``, ``anode (6, 2 LA)``, ``asrt (LA + 1,)`` (and B's); scratch ``ba
+    (LA S,)``, ``bb (LB S,)`` in the points' dtype, ``ua (2 LA,)``, ``ub (2 LB,)``,
+    ``stack (K, 2)`` int64 with ``K >= 4 (depth_A + depth_B + 1)``. Returns
+    ``(CD, distances computed)``.
+    """
     LA = asrt.shape[0] - 1
     LB = bsrt.shape[0] - 1
     for k in range(LA * S):
