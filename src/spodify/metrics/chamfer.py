@@ -351,7 +351,8 @@ def pairwise_chamfer(
             at least 64 on CUDA; at most 4096).
         device: torch: ``"cpu"``, ``"cuda"``, ...; ``None`` picks CUDA when available.
         progress: show a tqdm bar counting pairs.
-        dtype: torch: compute dtype, float32 (default) or float64.
+        dtype: compute dtype, float32 (default) or float64; the kdtree engine computes
+            float64 clouds in float64 whatever ``dtype`` says.
         max_block_bytes: torch: bound on the squared-distance tile
             ``B * Pc * Q * itemsize`` (default on CPU: 1 MiB with one thread, 2 MiB per
             thread otherwise; 256 MiB on CUDA). ``Pc`` (points of X per chunk) is
@@ -369,8 +370,9 @@ def pairwise_chamfer(
     if engine == "kdtree":
         ix = cloud_index(X)
         iy = None if Y is None else cloud_index(Y)
-        if iy is not None and ix.pts.dtype != iy.pts.dtype:  # one kernel dtype: float64
-            ix, iy = (CloudIndex(i.pts.astype(np.float64), i.nodes, i.starts) for i in (ix, iy))
+        if dtype == torch.float64 or (iy is not None and ix.pts.dtype != iy.pts.dtype):
+            # float64 asked for, or mixed dtypes: one kernel, in float64
+            ix, iy = (None if i is None else CloudIndex(i.pts.astype(np.float64), i.nodes, i.starts) for i in (ix, iy))
         return _kd_matrix(ix, iy, threads=threads, progress=progress, desc=desc, resume_dir=resume_dir, tile=32)
     if indexed:
         raise ValueError("the torch engine needs point clouds, not a CloudIndex")
