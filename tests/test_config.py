@@ -155,6 +155,7 @@ def test_bad_generate_settings_are_named(overrides, message):
     (["normalization=unit_ball"], "normalization='unit_ball' is not one of: unit_cube, unit_sphere"),
     (["n_points=0"], "n_points=0 is outside"),
     (["max_references=0"], "max_references=0 is outside"),
+    (["chamfer_threads=0"], "chamfer_threads=0 is outside"),
 ])
 def test_bad_evaluate_settings_are_named(overrides, message):
     with pytest.raises(ConfigError) as err:

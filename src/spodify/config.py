@@ -453,6 +453,7 @@ def validate_config(cfg: Any, kind: str) -> None:
         c.number("num_samples", 1, optional=True, integer=True)
         c.number("max_references", 1, optional=True, integer=True)
         c.number("novelty_train", 0, optional=True, integer=True)
+        c.number("chamfer_threads", 1, optional=True, integer=True)
     else:
         raise ValueError(f"validate_config: kind must be train, generate or evaluate, got {kind!r}")
     if c.problems:
