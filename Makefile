@@ -8,7 +8,7 @@ LOCK := requirements.lock
 LATEST ?= .venv-latest
 PYTEST_ARGS ?= -q --timeout=900 tests
 
-.PHONY: venv demo test test-latest lock bench clean
+.PHONY: venv demo test test-fast test-latest lock bench clean
 
 # Editing the lock or pyproject rebuilds the venv from scratch: nothing left over from an older set.
 $(BIN)/.installed: pyproject.toml $(LOCK)
@@ -27,6 +27,10 @@ demo: venv
 
 test: venv
 	OMP_NUM_THREADS=1 $(BIN)/python -m pytest $(PYTEST_ARGS)
+
+# While developing: everything but the tests marked slow (CI and `make test` run those too).
+test-fast: venv
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -m "not slow" $(PYTEST_ARGS)
 
 # Drift check (does not gate CI): the newest releases pyproject's ranges allow, in $(LATEST),
 # then the suite. torch stays at the locked release (a newer one is a multi-GB CUDA download here).

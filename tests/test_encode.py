@@ -174,6 +174,7 @@ def test_signs_on_a_mesh_with_holes(cgal_meshes):
 
 
 @pytest.mark.cgal
+@pytest.mark.slow
 def test_full_rank_reconstruction_of_real_meshes_is_close(cgal_meshes, tmp_path):
     """cow/elephant/fandisk at R=64 through a 3-shape basis, full rank: the low-pass floor."""
     from spodify.reconstruction import reconstruct_sources

@@ -178,6 +178,7 @@ def test_missing_run_dir_is_explained(tmp_path):
         find_checkpoint(tmp_path)
 
 
+@pytest.mark.slow
 def test_entry_scripts_compose_and_run(run, tmp_path):
     """train.py and generate.py through Hydra's command line (one short run each)."""
     env_py = [sys.executable]

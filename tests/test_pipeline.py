@@ -71,6 +71,7 @@ def test_basis_loss_shortcut_on_real_artifact(real):
         assert closed > 0
 
 
+@pytest.mark.slow
 def test_train_then_evaluate_a_run(real, monkeypatch):
     art, base = real
     cfg = OmegaConf.structured(TrainConfig)

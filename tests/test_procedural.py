@@ -139,6 +139,7 @@ EMBEDDED_COUNTS = {"chairs": 1000, "airplanes": 300}
 
 
 @pytest.mark.parametrize("family", FAMILIES)
+@pytest.mark.slow
 def test_embedded_data_set_builds_completely(family: str) -> None:
     """Every shape of the embedded data set builds (all variants included): a manifold3d
     release that changes its API (4.0 renamed circular_segments) fails here, not in a run

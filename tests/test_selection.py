@@ -230,6 +230,7 @@ def test_chamfer_matrix_is_cached_and_resumes(tmp_path, monkeypatch, families):
 # --------------------------------------------------------------------------- #
 # the pipeline
 # --------------------------------------------------------------------------- #
+@pytest.mark.slow
 def test_prepare_artifact_with_cluster_selection(family_folder, tmp_path, monkeypatch):
     cache = tmp_path / "cache"
     enc = EncoderConfig(resolution=16, workers=0)
