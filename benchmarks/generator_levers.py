@@ -34,7 +34,7 @@ from spodify.diffusion.edm import EDMPrecond, sample
 from spodify.diffusion.loss import SpoDifyLoss
 from spodify.encode import prepare_artifact
 from spodify.evaluation import pointclouds
-from spodify.metrics import generation_metrics, mesh_quality
+from spodify.metrics import generation_metrics, mesh_quality, novelty
 from spodify.spectral_basis import SpectralArtifact
 
 
@@ -55,7 +55,7 @@ def train_and_sample(train_alpha: np.ndarray, args) -> tuple[np.ndarray, dict]:
     ema = EDMPrecond(MLPDenoiser(d, width=args.width, depth=args.depth, emb_dim=args.emb), sigma_data)
     ema.load_state_dict(D.state_dict())
     ema.requires_grad_(False)
-    opt = torch.optim.AdamW(D.parameters(), lr=args.lr, weight_decay=args.wd, fused=False)
+    opt = torch.optim.AdamW(D.parameters(), lr=args.lr, weight_decay=args.wd, fused=True)
     # the package's loss: (1 − λ) L_α + λ L_C, L_C the basis-energy-weighted mean (spodify.diffusion.loss)
     loss_fn = SpoDifyLoss(args.lam, torch.as_tensor(norm.alpha_min, dtype=torch.float32),
                           torch.as_tensor(norm.scale, dtype=torch.float32), args.P_mean, args.P_std)
@@ -76,9 +76,10 @@ def train_and_sample(train_alpha: np.ndarray, args) -> tuple[np.ndarray, dict]:
         opt.step()
         beta = min(args.ema, (1 + step) / (10 + step))
         with torch.no_grad():
-            for pe, p in zip(ema.parameters(), D.parameters()):
-                pe.lerp_(p, 1 - beta)
+            torch._foreach_lerp_(list(ema.parameters()), list(D.parameters()), 1 - beta)
         losses.append(loss.item())
+        if (step + 1) % 2000 == 0:
+            print(f"step {step + 1}: loss {np.mean(losses[-500:]):.4f}, {(step + 1) / (time.perf_counter() - t0):.1f} it/s", flush=True)
     train_s = time.perf_counter() - t0
     ema.eval()
     gs = torch.Generator().manual_seed(1000 + args.seed)
@@ -87,12 +88,16 @@ def train_and_sample(train_alpha: np.ndarray, args) -> tuple[np.ndarray, dict]:
     return norm.denormalize(x), {"train_s": train_s, "it_per_s": args.steps / train_s, "loss_last": float(np.mean(losses[-200:]))}
 
 
-def score(meshes, refs_pc, args) -> dict:
+def score(meshes, refs_pc, args, train_pc=None, heldout_novelty=None) -> dict:
     q = mesh_quality(meshes)
     pc, keep = pointclouds(meshes, args.points, 0, "unit_cube", "points")
     gm = generation_metrics(pc, refs_pc, progress=False)
-    return {"mmd": gm["mmd_cd"], "cov": gm["cov_cd"], "nna": gm["nna_cd"], "jsd": gm["jsd"],
-            "single": q["single_component"], "floaters": q["with_floaters"], "empty": q["n_empty"]}
+    out = {"mmd": gm["mmd_cd"], "cov": gm["cov_cd"], "nna": gm["nna_cd"], "jsd": gm["jsd"],
+           "single": q["single_component"], "floaters": q["with_floaters"], "empty": q["n_empty"]}
+    if train_pc is not None:
+        med = float(np.median(novelty(pc, train_pc, progress=False)["distances"])) * 1e3
+        out.update({"novelty": med, "novelty_ratio": med / heldout_novelty})
+    return out
 
 
 def main() -> None:
@@ -128,6 +133,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--baselines", action="store_true", help="also score the oracle and the Gaussian")
+    ap.add_argument("--novelty", type=int, default=0, help="median CD to the nearest of this many training shapes, beside the held-out shapes' own")
     ap.add_argument("--cache", default=".cache")
     ap.add_argument("--out", default="outputs/levers.jsonl")
     ap.add_argument("--save-meshes", default="")
@@ -140,18 +146,25 @@ def main() -> None:
     train_alpha, _ = art.training_rows(args.d, include_projected=args.projected)
     refs = _source_meshes(art.meta, art.reference_ids[: args.refs], "references")
     refs_pc, _ = pointclouds(refs, args.points, 1_000_003, "unit_cube", "points: refs")
+    nov = {}
+    if args.novelty:
+        _, train_ids = art.training_rows(args.d, include_projected=args.projected)
+        train_pc, _ = pointclouds(_source_meshes(art.meta, train_ids[: args.novelty], "training"), args.points, 7, "unit_cube", "points: training")
+        held = float(np.median(novelty(refs_pc, train_pc, progress=False)["distances"])) * 1e3
+        nov = {"train_pc": train_pc, "heldout_novelty": held}
+        print(f"held-out novelty median (CD x1e3, {len(train_pc)} training shapes): {held:.3f}")
     rows = []
     if args.baselines:
         for name in BASELINES:
             a = baseline_alpha(name, train_alpha, args.samples, seed=args.seed)
-            rows.append({"name": name, "n_train": len(train_alpha), **score(decode_features(a, art, progress=False), refs_pc, args)})
+            rows.append({"name": name, "n_train": len(train_alpha), **score(decode_features(a, art, progress=False), refs_pc, args, **nov)})
     alpha, info = train_and_sample(train_alpha, args)
     meshes = decode_features(alpha, art, progress=False)
     if args.save_meshes:
         from spodify.render import render_meshes
 
         render_meshes(meshes[:16], Path(args.save_meshes))
-    rows.append({"name": args.name, "n_train": len(train_alpha), **info, **score(meshes, refs_pc, args),
+    rows.append({"name": args.name, "n_train": len(train_alpha), **info, **score(meshes, refs_pc, args, **nov),
                  "args": {k: v for k, v in vars(args).items() if k not in ("cache", "out")}})
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "a") as fh:
@@ -159,7 +172,7 @@ def main() -> None:
             fh.write(json.dumps(r) + "\n")
     for r in rows:
         print(f"{r['name']:>12} n={r['n_train']:5d} MMD {r['mmd']:.2f} COV {r['cov']:.0f} 1-NNA {r['nna']:.1f} JSD {r['jsd']:.3f} "
-              f"single {r['single']:.0f}% floaters {r['floaters']:.0f}%" + (f" ({r['it_per_s']:.0f} it/s)" if "it_per_s" in r else ""))
+              f"single {r['single']:.0f}% floaters {r['floaters']:.0f}%" + (f" novelty {r['novelty']:.2f} ({r['novelty_ratio']:.2f}x held-out)" if "novelty" in r else "") + (f" ({r['it_per_s']:.0f} it/s)" if "it_per_s" in r else ""))
 
 
 if __name__ == "__main__":

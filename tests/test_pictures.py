@@ -20,6 +20,7 @@ from spodify.pictures import (
     basis_meshes,
     plot_diffusion_map,
     tsne_perplexity,
+    tsne_rows,
     write_artifact_pictures,
 )
 from spodify.spectral_basis import SpectralArtifact
@@ -141,3 +142,15 @@ def test_diffusion_map_picture_from_selection_json(artifact, tmp_path):
     # also directly, with one coordinate only
     p = plot_diffusion_map(Z[:, :1], np.array(rec["labels"]), [0, 4, 8], tmp_path / "one.png")
     _png(p)
+
+
+def test_tsne_rows_keep_every_fit_row_and_subsample_the_projected(artifact):
+    n_fit, n_proj = len(artifact.features), len(artifact.heldout_features)
+    rows, first, groups, total = tsne_rows(artifact, max_points=10_000)
+    assert (first, total, len(rows)) == (n_fit, n_fit + n_proj, n_fit + n_proj)
+    rows, first, groups, total = tsne_rows(artifact, max_points=n_fit + 1, seed=3)
+    assert len(rows) == n_fit + 1 and first == n_fit and total == n_fit + n_proj
+    np.testing.assert_array_equal(rows[:n_fit], artifact.features)
+    (idx, label, _), = groups  # this artifact projects only its held-out shapes
+    assert label.startswith("held out") and list(idx) == [0]
+    assert any(np.array_equal(rows[n_fit], p) for p in artifact.heldout_features)

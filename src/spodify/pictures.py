@@ -55,6 +55,7 @@ __all__ = [
     "plot_alpha_tsne",
     "plot_diffusion_map",
     "tsne_perplexity",
+    "tsne_rows",
     "write_artifact_pictures",
     "write_basis_picture",
 ]
@@ -239,12 +240,26 @@ def tsne_perplexity(n: int) -> float:
     return float(max(2.0, min(30.0, (n - 1) / 3.0)))
 
 
-def plot_alpha_tsne(artifact: SpectralArtifact, path: str | Path, seed: int = 0) -> Path | None:
-    """alpha_tsne.png: t-SNE of fit and projected α together (None if fewer than 5 shapes)."""
+def tsne_rows(artifact: SpectralArtifact, max_points: int = 3000, seed: int = 0) -> tuple[np.ndarray, int, list, int]:
+    """The α rows alpha_tsne.png embeds: every fit row, then the projected ones, at most max_points
+    in all (a random subset of the projected rows beyond that). Returns (rows (N, r), number of fit
+    rows first, the projected groups as (row indices into rows[n_fit:], label, marker), total rows)."""
+    fit, proj = artifact.features, artifact.heldout_features
+    groups = _projected_groups(artifact)
+    total = len(fit) + len(proj)
+    if total > max_points:  # t-SNE costs minutes at 10k shapes
+        keep = np.sort(np.random.default_rng(seed).choice(len(proj), min(max(0, max_points - len(fit)), len(proj)), replace=False))
+        proj = proj[keep]
+        groups = [(np.flatnonzero((keep >= sl.start) & (keep < sl.stop)), label, marker) for sl, label, marker in groups]
+    return (np.concatenate([fit, proj]) if len(proj) else fit), len(fit), groups, total
+
+
+def plot_alpha_tsne(artifact: SpectralArtifact, path: str | Path, seed: int = 0, max_points: int = 3000) -> Path | None:
+    """alpha_tsne.png: t-SNE of fit and projected α together (`tsne_rows`: at most max_points);
+    None if fewer than 5 shapes."""
     from sklearn.manifold import TSNE
 
-    fit, proj = artifact.features, artifact.heldout_features
-    allx = np.concatenate([fit, proj]) if len(proj) else fit
+    allx, n_fit, groups, total = tsne_rows(artifact, max_points, seed)
     if len(allx) < 5:
         log.info("pictures: t-SNE skipped (%d shapes)", len(allx))
         return None
@@ -252,8 +267,9 @@ def plot_alpha_tsne(artifact: SpectralArtifact, path: str | Path, seed: int = 0)
     Y = TSNE(n_components=2, perplexity=perp, init="pca", random_state=seed).fit_transform(allx)
     fig = _figure((6.0, 5.0))
     ax = fig.add_subplot(1, 1, 1)
-    _scatter_groups(ax, Y[: len(fit)], Y[len(fit) :], _projected_groups(artifact))
-    ax.set_title(f"t-SNE of α (perplexity {perp:.1f}, {len(allx)} shapes)", fontsize=9)
+    _scatter_groups(ax, Y[:n_fit], Y[n_fit:], groups)
+    shown = f"{len(allx)} shapes" if len(allx) == total else f"a random {len(allx)} of {total} shapes, every fit row among them"
+    ax.set_title(f"t-SNE of α (perplexity {perp:.1f}, {shown})", fontsize=9)
     ax.set_xticks([])
     ax.set_yticks([])
     fig.tight_layout()
