@@ -12,7 +12,7 @@ R=${R:-256}
 D=${D:-256}
 STEPS=${STEPS:-5000}
 OUT=${OUT:-outputs/pipeline-r$R}
-COMMON="data.num_shapes=$N encoder.resolution=$R"
+COMMON="data.num_shapes=$N data.select=all data.select_n=null encoder.resolution=$R"   # the basis on every non-held-out shape
 mkdir -p "$OUT"
 printf "stage\tseconds\tpeak_MB\n" > "$OUT/stages.tsv"
 stage() {
@@ -23,7 +23,7 @@ stage() {
   printf "%s\t%s\t%d\n" "$name" "$sec" "$((kb / 1024))" >> "$OUT/stages.tsv"
 }
 stage "prepare + reconstruct 8+8" $PY generate.py mode=reconstruct $COMMON d=$D max_shapes=8 out_dir="$OUT/reconstruct"
-stage "train ($STEPS steps)" $PY train.py $COMMON d=$D trainer.max_steps=$STEPS model=mlp_small num_threads=1 hydra.run.dir="$OUT/train"
+stage "train ($STEPS steps)" $PY train.py $COMMON d=$D trainer.max_steps=$STEPS model=mlp_small train_rows=fit num_threads=1 hydra.run.dir="$OUT/train"
 stage "generate 16" $PY generate.py run_dir="$OUT/train" num_samples=16
 stage "evaluate" $PY evaluate.py run_dir="$OUT/train"
 echo

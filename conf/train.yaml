@@ -7,7 +7,7 @@ defaults:
   - _self_
 
 d: 512
-train_rows: fit         # fit | all: also train on the shapes projected onto the basis (data.select=random)
+train_rows: all         # all: every shape not held out, projected onto the basis (data.select=random) | fit: the basis's fit shapes only
 alpha_normalization: minmax  # minmax (paper) | standard | global (one scale for every feature)
 seed: 0
 batch_size: 32
@@ -54,7 +54,7 @@ trainer:                 # keyword arguments of lightning.Trainer (others: +trai
   strategy: auto
   num_nodes: 1
   precision: 32-true
-  max_steps: 100000      # the paper's 100k steps
+  max_steps: 40000       # the paper: 100k; 40k trains the default in 28-45 min on our 2-core CPU (docs/generator.md)
   max_epochs: -1
   max_time: null
   val_check_interval: 2000   # in optimiser steps (check_val_every_n_epoch is null)

@@ -8,13 +8,13 @@ OUT=${DEMO_DIR:-outputs/demo}
 N=${DEMO_SHAPES:-300}
 STEPS=${DEMO_STEPS:-6000}
 D=${DEMO_D:-128}
-COMMON="data.num_shapes=$N encoder.resolution=64"
+COMMON="data.num_shapes=$N data.select=all data.select_n=null encoder.resolution=64"   # the basis on every non-held-out shape
 
 echo "== 1/4 prepare + reconstruct: $N procedural chairs at 64³ → basis; 24 fit + 24 held-out shapes rebuilt from d=$D features"
 $PY generate.py mode=reconstruct $COMMON d=$D max_shapes=24 out_dir=$OUT/reconstruct
 
 echo "== 2/4 train: EDM on d=$D spectral features, $STEPS steps"
-$PY train.py $COMMON d=$D trainer.max_steps=$STEPS model=mlp_small num_threads=1 hydra.run.dir=$OUT/train
+$PY train.py $COMMON d=$D trainer.max_steps=$STEPS model=mlp_small train_rows=fit num_threads=1 hydra.run.dir=$OUT/train
 
 echo "== 3/4 generate: 16 new chairs + gallery.png"
 $PY generate.py run_dir=$OUT/train num_samples=16

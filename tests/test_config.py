@@ -12,6 +12,7 @@ from hydra.core.config_store import ConfigStore
 
 from spodify.config import ConfigError, register_configs, validate_config
 from spodify.data.sources import list_sources
+from spodify.encode import fit_rank_bound
 from spodify.evaluation import EvaluateConfig
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
@@ -29,9 +30,18 @@ def test_defaults_are_valid(name):
     validate_config(_compose(name), name)
 
 
-@pytest.mark.parametrize("experiment", ["ablation_d", "ablation_loss", "ablation_limiter", "cpu_schedule"])
+@pytest.mark.parametrize("experiment", sorted(p.stem for p in (Path(__file__).parents[1] / "conf" / "experiment").glob("*.yaml")))
 def test_experiments_are_valid(experiment):
     validate_config(_compose("train", f"+experiment={experiment}"), "train")
+
+
+def test_default_data_trains_on_every_non_held_out_shape_and_paper_data_on_the_fit_rows():
+    default = _compose("train")
+    assert (default.data.num_shapes, default.data.select, default.data.select_n, default.train_rows) == (10000, "random", 1000, "all")
+    assert fit_rank_bound(default.data, default.encoder) == 1000  # the basis stays the paper's n = 1000
+    paper = _compose("train", "+experiment=paper_data")
+    assert (paper.data.num_shapes, paper.data.select, paper.train_rows) == (1000, "all", "fit")
+    assert fit_rank_bound(paper.data, paper.encoder) == 900
 
 
 def test_data_airplanes_and_encoder_paper_compose():
@@ -87,7 +97,7 @@ BAD_TRAIN = [
     (["data.source=foldr"], "data.source='foldr' is not one of: procedural, folder, shapenet, modelnet"),
     (["data.family=boats"], "data.family='boats' is not one of: chairs, airplanes"),
     (["data.select=best"], "data.select='best' is not one of: all, random, cluster"),
-    (["data.select=random"], "data.select_n=None must be an integer"),
+    (["data.select=random", "data.select_n=null"], "data.select_n=None must be an integer"),
     (["data.heldout_fraction=1.0"], "data.heldout_fraction=1.0 is outside the allowed range [0.0, 1.0)"),
     (["data.num_shapes=0"], "data.num_shapes=0 is outside"),
     (["d=0"], "d=0 is outside the allowed range [1, inf]"),

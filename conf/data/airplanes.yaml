@@ -1,5 +1,9 @@
 # Embedded: procedural airplanes (fuselage, swept wings, tail types, 0/2/4 engines).
+# As data=chairs: 10 000 shapes, 1000 held out, the basis fitted on 1000 random ones of the rest,
+# every other one projected and trained on (train_rows=all); +experiment=paper_data for 1000 shapes.
 name: airplanes
 source: procedural
 family: airplanes
-num_shapes: 1000
+num_shapes: 10000
+select: random
+select_n: 1000

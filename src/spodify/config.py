@@ -188,7 +188,7 @@ class TrainConfig:
     """
 
     d: int = 512
-    train_rows: str = "fit"
+    train_rows: str = "all"
     alpha_normalization: str = "minmax"
     seed: int = 0
     batch_size: int = 32
