@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import spodify.store as store_mod
-from spodify.store import CoefficientStore, atomic_save_npy, atomic_write_json
+from spodify.io import atomic_save_npy, atomic_write_json
+from spodify.store import CoefficientStore
 
 SETTINGS = {"resolution": 16, "limiter": "tanh"}
 

@@ -10,12 +10,12 @@
 from __future__ import annotations
 
 import csv
-import os
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
+from spodify.io import atomic_path
 from spodify.spectral_basis import SpectralArtifact, truncation_errors
 
 
@@ -50,12 +50,11 @@ def write_diagnostics(artifact: SpectralArtifact, X, progress: bool = True, linf
     total = float(fit_norms.sum())
     tail = truncation_errors(sigma, total)
     s2 = sigma**2
-    with open(root / "spectrum.csv.tmp", "w", newline="") as fh:
+    with atomic_path(root / "spectrum.csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["i", "sigma", "sigma_sq", "cumulative_energy"])
         for i, (s, c) in enumerate(zip(sigma, np.cumsum(s2) / total), start=1):
             w.writerow([i, f"{s:.10g}", f"{s * s:.10g}", f"{c:.10g}"])
-    os.replace(root / "spectrum.csv.tmp", root / "spectrum.csv")
 
     ds = truncation_grid(r)
     k = min(linf_rows, X.shape[0])
@@ -71,7 +70,7 @@ def write_diagnostics(artifact: SpectralArtifact, X, progress: bool = True, linf
         store = CoefficientStore(artifact.meta["store"], artifact.meta["row_settings"])
         H = store.matrix(artifact.meta["row_keys"]["heldout"])
         ho_norms = H.squared_norms()
-    with open(root / "reconstruction_error.csv.tmp", "w", newline="") as fh:
+    with atomic_path(root / "reconstruction_error.csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["d", "rel_l2_fit", "linf_fit", "rel_l2_heldout"])
         for j, d in enumerate(ds):
@@ -81,7 +80,6 @@ def write_diagnostics(artifact: SpectralArtifact, X, progress: bool = True, linf
                 res = np.clip(ho_norms - (ho[:, :d] ** 2).sum(1), 0, None)
                 l2h = f"{np.sqrt(res.sum() / ho_norms.sum()):.6g}"
             w.writerow([d, f"{l2:.6g}", f"{linf[j]:.6g}", l2h])
-    os.replace(root / "reconstruction_error.csv.tmp", root / "reconstruction_error.csv")
     return _plot(root, sigma, total, ds, tail, linf)
 
 
@@ -106,7 +104,7 @@ def _plot(root: Path, sigma, total, ds, tail, linf) -> Path:
     axes[1].legend()
     fig.tight_layout()
     out = root / "spectrum.png"
-    fig.savefig(root / "spectrum.tmp.png", dpi=110)
+    with atomic_path(out, ".png") as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    os.replace(root / "spectrum.tmp.png", out)
     return out

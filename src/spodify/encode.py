@@ -44,7 +44,8 @@ from spodify.spectral_basis import (
     project,
     save_artifact,
 )
-from spodify.store import CoefficientStore, atomic_write_json, settings_hash
+from spodify.io import atomic_write_json
+from spodify.store import CoefficientStore, settings_hash
 from spodify.wavelet import dwt_lowpass, lowpass_shape
 
 log = logging.getLogger(__name__)

@@ -28,7 +28,7 @@ import yaml
 from tqdm.auto import tqdm
 
 from spodify.data.meshio import MESH_SUFFIXES, MeshError, load_mesh
-from spodify.store import atomic_write_json
+from spodify.io import atomic_write_json
 
 METRIC_COLUMNS = ("mmd_cd", "cov_cd", "nna_cd", "jsd")
 QUALITY_COLUMNS = (*METRIC_COLUMNS, "novelty_median", "heldout_novelty_median", "single_component", "watertight", "mean_components", "with_floaters")

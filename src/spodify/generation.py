@@ -16,7 +16,6 @@ from that path (or artifact_dir=…) and must have the same hash.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any, Optional, Sequence
@@ -25,7 +24,7 @@ import numpy as np
 import torch
 
 from spodify.data.meshio import save_mesh
-from spodify.store import atomic_write_json
+from spodify.io import atomic_write_json
 from spodify.spectral_basis import SpectralArtifact
 from spodify.training.module import CHECKPOINT_KEY, SpoDifyModule, check_artifact_hash
 
@@ -124,17 +123,6 @@ def _gallery(meshes: Sequence, path: Path, titles: Sequence[str], ncols: int) ->
         return None
 
 
-def _json_safe(obj: Any) -> Any:
-    """Strict JSON: non-finite floats (S_max = inf) become strings."""
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return str(obj)
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    return obj
-
-
 def _sampler_kwargs(sampler) -> dict[str, Any]:
     return {k: sampler[k] for k in ("num_steps", "sigma_min", "sigma_max", "rho", "S_churn", "S_min", "S_max", "S_noise") if k in sampler}
 
@@ -213,7 +201,7 @@ def write_samples(
             if shown else None,
         )
         result["seconds_per_object"] = result["sampling_seconds_per_object"] + result["decoding_seconds_per_object"]
-    atomic_write_json(out_dir / "generation.json", _json_safe(result))
+    atomic_write_json(out_dir / "generation.json", result, strict=True)
     return result
 
 
@@ -318,7 +306,7 @@ def interpolate(
         "gallery": _gallery(meshes, out_dir / "gallery.png", titles, ncols=steps) if gallery else None,
     }
     np.save(out_dir / "alpha.npy", alpha)
-    (out_dir / "interpolation.json").write_text(json.dumps(_json_safe(result), indent=2, allow_nan=False))
+    atomic_write_json(out_dir / "interpolation.json", result, sort_keys=False, strict=True)
     return result
 
 

@@ -35,13 +35,13 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import trimesh
 
+from spodify.io import atomic_path
 from spodify.spectral_basis import SpectralArtifact
 
 log = logging.getLogger(__name__)
@@ -64,12 +64,10 @@ PROJ_STYLE = dict(marker="o", s=22, color="tab:red", edgecolor="none", alpha=0.7
 
 
 def _save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
-    """Write a matplotlib Figure as PNG atomically (temp file + os.replace)."""
+    """Write a matplotlib Figure as PNG atomically (`spodify.io.atomic_path`)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=dpi, format="png")
-    os.replace(tmp, path)
+    with atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
     return path
 
 

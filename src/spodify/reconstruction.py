@@ -29,7 +29,7 @@ from spodify.encode import encode_mesh, prepare_artifact
 from spodify.normalize import normalization_transform
 from spodify.sdf import winding_number
 from spodify.spectral_basis import SpectralArtifact, project
-from spodify.store import atomic_write_json
+from spodify.io import atomic_write_json
 
 log = logging.getLogger(__name__)
 

@@ -3,18 +3,19 @@
 Every cell shows one mesh centred and scaled to fit its cell, seen from a fixed
 3/4 view (from +x, +y, +z, looking at the origin, y up), light gray with smooth
 shading on a white background. Images are (H, W, 3) uint8 arrays; PNGs are
-written atomically (``<path>.tmp`` then ``os.replace``).
+written atomically (`spodify.io.atomic_path`).
 """
 
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import trimesh
+
+from spodify.io import atomic_path
 
 __all__ = ["render_meshes", "render_pairs", "view_direction"]
 
@@ -111,14 +112,11 @@ def _draw_cell(
 
 
 def _write_png_atomic(image: np.ndarray, path: str | Path) -> None:
-    """Write an (H, W, 3) uint8 image as PNG via ``<path>.tmp`` + ``os.replace``."""
+    """Write an (H, W, 3) uint8 image as PNG (`spodify.io.atomic_path`)."""
     from PIL import Image
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    Image.fromarray(image).save(tmp, format="PNG")
-    os.replace(tmp, path)
+    with atomic_path(path, ".png") as tmp:
+        Image.fromarray(image).save(tmp, format="PNG")
 
 
 def render_meshes(

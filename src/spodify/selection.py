@@ -56,7 +56,8 @@ import numpy as np
 import scipy.linalg
 from tqdm.auto import tqdm
 
-from spodify.store import CoefficientStore, atomic_save_npy, atomic_write_json
+from spodify.io import atomic_save_npy, atomic_write_json
+from spodify.store import CoefficientStore
 
 log = logging.getLogger(__name__)
 

@@ -30,7 +30,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 from tqdm.auto import tqdm
 
-from spodify.store import atomic_save_npy, atomic_write_json
+from spodify.io import atomic_save_npy, atomic_write_json, atomic_write_text
 
 # A row source returns the columns [start, stop) of every row as an (n, stop-start) array.
 ColumnBlockReader = Callable[[int, int], np.ndarray]
@@ -368,9 +368,7 @@ def save_artifact(
     atomic_write_json(root / "ids.json", {"fit": list(ids), "heldout": list(heldout_ids)})
     atomic_write_json(root / "meta.json", meta)
     digest = artifact_content_hash(root)
-    tmp = root / f".content_hash.txt.{os.getpid()}.{secrets.token_hex(4)}.tmp"  # concurrent builders: a name each
-    tmp.write_text(digest)
-    os.replace(tmp, root / "content_hash.txt")
+    atomic_write_text(root / "content_hash.txt", digest)  # concurrent builders: a temporary name each
     return SpectralArtifact.load(root)
 
 

@@ -18,38 +18,16 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
+
+from spodify.io import atomic_save_npy, atomic_write_json
 
 
 def settings_hash(settings: dict) -> str:
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
-
-
-def _atomic_write_bytes(path: Path, write: Callable[[str], None], suffix: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def atomic_write_json(path: str | Path, obj: object) -> None:
-    """Write JSON to `path` through a temporary file and a rename."""
-    text = json.dumps(obj, indent=2, sort_keys=True)
-    _atomic_write_bytes(Path(path), lambda tmp: Path(tmp).write_text(text), ".tmp")
-
-
-def atomic_save_npy(path: str | Path, array: np.ndarray) -> None:
-    """np.save to `path` through a temporary file and a rename."""
-    _atomic_write_bytes(Path(path), lambda tmp: np.save(tmp, array), ".npy")
 
 
 class CoefficientStore:

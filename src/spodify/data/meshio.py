@@ -7,12 +7,12 @@ vertices, zero extent, unreadable bytes) is done here, up front, and reported as
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import trimesh
+
+from spodify.io import atomic_path
 
 MESH_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
 
@@ -81,13 +81,6 @@ def load_mesh(path: str | Path) -> trimesh.Trimesh:
 def save_mesh(mesh: trimesh.Trimesh, path: str | Path) -> Path:
     """Export atomically (temp file in the same folder, then rename); format from the suffix."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    try:
+    with atomic_path(path, path.suffix) as tmp:
         mesh.export(tmp, file_type=path.suffix.lstrip(".").lower())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path

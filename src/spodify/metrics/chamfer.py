@@ -243,7 +243,7 @@ def _kd_matrix(
     tile: int,
 ) -> np.ndarray:
     """(N, M) float64 Chamfer matrix by the exact engine; see :func:`pairwise_chamfer`."""
-    from spodify.store import atomic_save_npy
+    from spodify.io import atomic_save_npy
 
     from . import nn_kernels
 

@@ -17,7 +17,6 @@ Resume: `ckpt_path=last` with `hydra.run.dir=<old run dir>` continues in place;
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import resource
@@ -33,6 +32,7 @@ from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint, TQ
 from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
+from spodify.io import atomic_write_json
 from spodify.training.callbacks import PreviewCallback
 from spodify.training.datamodule import SpectralDataModule
 from spodify.training.module import SpoDifyModule
@@ -204,7 +204,7 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict[str, Any]:
     }
     if not trainer.is_global_zero:  # DDP: rank 0 reports for all (its ranks hold the same weights)
         return result
-    (run_dir / "run.json").write_text(json.dumps(result, indent=2))
+    atomic_write_json(run_dir / "run.json", result, sort_keys=False)
     print(f"[train] {steps} steps in {wall:.1f} s ({result['it_per_s'] or 0:.1f} it/s); checkpoint {last}")
     return result
 
