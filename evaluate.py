@@ -9,7 +9,7 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from spodify.evaluation import EvaluateConfig, evaluate
+from spodify.pipeline.evaluate import EvaluateConfig, evaluate
 
 ConfigStore.instance().store(name="evaluate_schema", node=EvaluateConfig)
 

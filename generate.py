@@ -17,7 +17,7 @@ register_configs()
 @hydra.main(version_base=None, config_path="conf", config_name="generate")
 def main(cfg: DictConfig) -> None:
     validate_config(cfg, "generate")  # a bad key fails here, before torch and Lightning are imported
-    from spodify.generation import run_generate
+    from spodify.pipeline.generate import run_generate
 
     run_generate(cfg)
 

@@ -4,7 +4,7 @@
     python benchmarks/decode.py --artifact <artifact dir> --d 256 --num 32
     python benchmarks/decode.py --resolution 128 --chairs 8 --batch 1 8
 
-Ours (`spodify.decode.SpectralDecoder`): α V_dᵀ as one torch matmul per batch, the
+Ours (`spodify.encoder.decode.SpectralDecoder`): α V_dᵀ as one torch matmul per batch, the
 inverse DWT in torch (separable transposed convolutions, batched), marching cubes
 (scikit-image) and the trimesh build per shape. Baseline: the same decoding written
 the obvious way, per shape: numpy α V_dᵀ, PyWavelets `idwtn` of the low-pass block
@@ -23,14 +23,12 @@ from __future__ import annotations
 import argparse
 import os
 import resource
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
 
 
 def synthetic_problem(resolution: int, chairs: int, d: int, seed: int = 0):
@@ -39,8 +37,8 @@ def synthetic_problem(resolution: int, chairs: int, d: int, seed: int = 0):
 
     from spodify.config import EncoderConfig
     from spodify.data.procedural import generate_shape
-    from spodify.encode import encode_mesh, encoder_settings
-    from spodify.wavelet import lowpass_shape
+    from spodify.encoder.encode import encode_mesh, encoder_settings
+    from spodify.encoder.wavelet import lowpass_shape
 
     settings = encoder_settings(EncoderConfig(resolution=resolution))
     rows = [encode_mesh(generate_shape("chairs", i, seed), settings)[0] for i in tqdm(range(chairs), desc=f"encode {chairs} chairs at {resolution}³")]
@@ -58,7 +56,7 @@ def synthetic_problem(resolution: int, chairs: int, d: int, seed: int = 0):
 
 
 def artifact_problem(path: str, d: int, num: int):
-    from spodify.spectral_basis import SpectralArtifact
+    from spodify.encoder.artifact import SpectralArtifact
 
     art = SpectralArtifact.load(path)
     d = art.check_d(d)
@@ -93,9 +91,9 @@ def main() -> None:
     import trimesh
     from skimage.measure import marching_cubes
 
-    from spodify.decode import SpectralDecoder, field_to_mesh
-    from spodify.limiter import surface_level
-    from spodify.wavelet import idwt_lowpass, idwt_lowpass_torch
+    from spodify.encoder.decode import SpectralDecoder, field_to_mesh
+    from spodify.encoder.limiter import surface_level
+    from spodify.encoder.wavelet import idwt_lowpass, idwt_lowpass_torch
 
     cpus = len(os.sched_getaffinity(0))
     torch.set_num_threads(args.threads or cpus)

@@ -37,7 +37,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
 
 CGAL_TARBALL = Path("/usr/share/doc/libcgal-dev/data.tar.gz")
 
@@ -117,7 +116,7 @@ def _make_mesh(name: str, cache: Path):
     import numpy as np
     import trimesh
 
-    from spodify.normalize import normalization_transform
+    from spodify.encoder.normalize import normalization_transform
 
     if "/" in name:  # a damaged CGAL mesh, "<cgal name>/<case>" (spodify.data.wild)
         return _wild(name, cache).vertices_normalised
@@ -142,7 +141,7 @@ def _wild(name: str, cache: Path):
     import trimesh
 
     from spodify.data.wild import make_wild
-    from spodify.normalize import normalization_transform
+    from spodify.encoder.normalize import normalization_transform
 
     base, case = name.split("/")
     m = trimesh.load(cgal_mesh(base, cache), process=False, force="mesh")
@@ -157,7 +156,7 @@ def wild_truth(name: str, R: int, cache: Path):
     """(R, R, R) bool: the inside of the clean original(s) of a damaged mesh."""
     import numpy as np
 
-    from spodify.sdf import inside_grid
+    from spodify.encoder.sdf import inside_grid
 
     w = _wild(name, cache)
     truth = np.zeros((R,) * 3, bool)
@@ -183,7 +182,7 @@ def worker(spec: dict) -> dict:
         if method == "pysdf":
             import pysdf
 
-            from spodify.sdf import grid_points
+            from spodify.encoder.sdf import grid_points
 
             pts = grid_points(R).astype(np.float32)
             base = current_rss_mb()
@@ -194,7 +193,7 @@ def worker(spec: dict) -> dict:
                 times.append(time.perf_counter() - t)
                 del sdf
         else:
-            from spodify.sdf import sdf_grid
+            from spodify.encoder.sdf import sdf_grid
 
             base = current_rss_mb()
             for _ in range(spec["repeats"]):
@@ -204,7 +203,7 @@ def worker(spec: dict) -> dict:
         if spec.get("save"):
             np.save(spec["save"], grid.astype(np.float32))
     elif task == "wild":  # one damaged mesh: our SDF (sign rule), its inside test alone, pysdf; sign agreement
-        from spodify.sdf import grid_points, inside_grid, sdf_grid
+        from spodify.encoder.sdf import grid_points, inside_grid, sdf_grid
 
         truth = wild_truth(spec["mesh"], R, cache)
         method = spec["method"]
@@ -229,9 +228,9 @@ def worker(spec: dict) -> dict:
         result["inside_share"] = float(np.mean(grid < 0))
         result["truth_share"] = float(truth.mean())
     elif task == "dwt_store":
-        from spodify.sdf import sdf_grid
-        from spodify.store import CoefficientStore
-        from spodify.wavelet import dwt_lowpass
+        from spodify.encoder.sdf import sdf_grid
+        from spodify.encoder.store import CoefficientStore
+        from spodify.encoder.wavelet import dwt_lowpass
 
         grid = sdf_grid(v, f, R, workers=spec.get("threads"))
         grid = (0.5 * np.tanh(grid) - 0.5).astype(np.float32)  # the default limiter, k = 1
@@ -261,7 +260,7 @@ def worker(spec: dict) -> dict:
         result["store_seconds"] = min(wtimes)
         result["coeff_shape"] = list(coeffs.shape)
     elif task == "svd":
-        from spodify.spectral_basis import fit_spectral_basis
+        from spodify.encoder.basis import fit_spectral_basis
 
         n, c = spec["n"], spec["c"]
         m = c**3
@@ -315,7 +314,7 @@ def run_worker(spec: dict, timeout: float = 7200) -> dict:
 def accuracy(fast_path: Path, exact_path: Path, mesh: str, R: int, cache: Path) -> dict:
     import numpy as np
 
-    from spodify import sdf as S
+    from spodify.encoder import sdf as S
 
     fast = np.load(fast_path).astype(np.float64)
     exact = np.load(exact_path).astype(np.float64)
@@ -358,7 +357,7 @@ def accuracy(fast_path: Path, exact_path: Path, mesh: str, R: int, cache: Path) 
 def _points(R: int, idx):
     import numpy as np
 
-    from spodify.sdf import grid_coordinates
+    from spodify.encoder.sdf import grid_coordinates
 
     g = grid_coordinates(R)
     i, j, k = np.unravel_index(idx, (R, R, R))
@@ -396,7 +395,7 @@ def main() -> None:
     ap.add_argument("--wild", nargs="*", metavar="CGAL_MESH", help="instead: damaged copies of these CGAL meshes "
                     "(spodify.data.wild: soup, flipped, overlap, holes, clean), ours against pysdf (default: elephant fandisk)")
     ap.add_argument("--wild-cases", nargs="+", default=["clean", "soup", "flipped", "overlap", "holes"])
-    ap.add_argument("--wild-rules", nargs="+", default=["repaired"], help="our sign rules to time (spodify.sdf.SIGN_RULES)")
+    ap.add_argument("--wild-rules", nargs="+", default=["repaired"], help="our sign rules to time (spodify.encoder.sdf.SIGN_RULES)")
     args = ap.parse_args()
 
     if args.worker:

@@ -27,15 +27,16 @@ import torch
 
 from spodify.baselines import BASELINES, baseline_alpha
 from spodify.config import DataConfig, EncoderConfig
-from spodify.decode import decode_features
+from spodify.encoder.decode import decode_features
 from spodify.diffusion.denoiser import MLPDenoiser
 from spodify.diffusion.normalize import NORMALIZATIONS, AlphaNormalizer
-from spodify.diffusion.edm import EDMPrecond, sample
+from spodify.diffusion.edm import EDMPrecond
+from spodify.diffusion.sampling import sample
 from spodify.diffusion.loss import SpoDifyLoss
-from spodify.encode import prepare_artifact
-from spodify.evaluation import pointclouds
+from spodify.pipeline.prepare import prepare_artifact
+from spodify.pipeline.evaluate import pointclouds
 from spodify.metrics import generation_metrics, mesh_quality
-from spodify.spectral_basis import SpectralArtifact
+from spodify.encoder.artifact import SpectralArtifact
 
 
 def artifact_for(args) -> SpectralArtifact:
@@ -135,7 +136,7 @@ def main() -> None:
     torch.set_num_threads(1)
 
     art = artifact_for(args)
-    from spodify.evaluation import _source_meshes  # noqa: PLC0415
+    from spodify.pipeline.evaluate import _source_meshes  # noqa: PLC0415
 
     train_alpha, _ = art.training_rows(args.d, include_projected=args.projected)
     refs = _source_meshes(art.meta, art.reference_ids[: args.refs], "references")
@@ -148,7 +149,7 @@ def main() -> None:
     alpha, info = train_and_sample(train_alpha, args)
     meshes = decode_features(alpha, art, progress=False)
     if args.save_meshes:
-        from spodify.render import render_meshes
+        from spodify.viz.render import render_meshes
 
         render_meshes(meshes[:16], Path(args.save_meshes))
     rows.append({"name": args.name, "n_train": len(train_alpha), **info, **score(meshes, refs_pc, args),

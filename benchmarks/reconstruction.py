@@ -11,22 +11,20 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from spodify.config import DataConfig, EncoderConfig
+from spodify.data.sources import list_sources
+from spodify.pipeline.prepare import prepare_artifact
+from spodify.pipeline.reconstruct import reconstruct_sources
+from spodify.encoder.artifact import SpectralArtifact
+from spodify.testing import cgal_cache_dir, cgal_tarball
 
-from conftest import CGAL_CACHE, _cgal_tarball  # noqa: E402
-
-from spodify.config import DataConfig, EncoderConfig  # noqa: E402
-from spodify.data.sources import list_sources  # noqa: E402
-from spodify.encode import prepare_artifact  # noqa: E402
-from spodify.reconstruction import reconstruct_sources  # noqa: E402
-from spodify.spectral_basis import SpectralArtifact  # noqa: E402
+CGAL_CACHE = cgal_cache_dir(Path(__file__).resolve().parents[1])
 
 
 def cgal_dir() -> Path:
@@ -34,7 +32,7 @@ def cgal_dir() -> Path:
     if not (out / "cow.off").exists():
         import tarfile
 
-        tarball = _cgal_tarball()
+        tarball = cgal_tarball(CGAL_CACHE)
         if tarball is None:
             raise SystemExit("CGAL's data is unavailable: apt-get download libcgal-demo failed")
         out.mkdir(parents=True, exist_ok=True)

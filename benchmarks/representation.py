@@ -28,10 +28,10 @@ import numpy as np
 
 from spodify.config import EncoderConfig
 from spodify.data.procedural import generate_shape
-from spodify.decode import decode_coefficients
-from spodify.encode import encoder_settings, limited_field
+from spodify.encoder.decode import decode_coefficients
+from spodify.encoder.encode import encoder_settings, limited_field
 from spodify.metrics import chamfer_distance, mesh_components, normalize_unit_cube, sample_surface
-from spodify.wavelet import dwt_lowpass
+from spodify.encoder.wavelet import dwt_lowpass
 
 
 def measure(R: int, k: float, n: int) -> dict:
@@ -64,10 +64,10 @@ def measure(R: int, k: float, n: int) -> dict:
 def truncation_table(ds: list[int], n: int = 100, seed: int = 0) -> None:
     """Single-component and floater shares of n training chairs decoded from d features."""
     from spodify.config import DataConfig
-    from spodify.decode import decode_features
-    from spodify.encode import prepare_artifact
+    from spodify.encoder.decode import decode_features
+    from spodify.pipeline.prepare import prepare_artifact
     from spodify.metrics import mesh_quality
-    from spodify.spectral_basis import SpectralArtifact
+    from spodify.encoder.artifact import SpectralArtifact
 
     art = SpectralArtifact.load(prepare_artifact(DataConfig(), EncoderConfig(), ".cache"))
     rows = np.random.default_rng(seed).choice(len(art.features), n, replace=False)

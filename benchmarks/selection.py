@@ -116,7 +116,7 @@ def projection_errors(C: np.ndarray, sq: np.ndarray, fit: np.ndarray) -> dict:
     collection's mean row instead of by their norm: most of ‖C‖ is the part every
     shape shares (with k = 1 the limited field is far from 0 everywhere in the cube).
     """
-    from spodify.spectral_basis import fit_spectral_basis, project
+    from spodify.encoder.basis import fit_spectral_basis, project
 
     basis = fit_spectral_basis(C[fit], progress=False)
     rest = np.setdiff1d(np.arange(len(C)), fit)
@@ -131,7 +131,8 @@ def projection_errors(C: np.ndarray, sq: np.ndarray, fit: np.ndarray) -> dict:
 def run_projection(args) -> None:
     from spodify.config import DataConfig, EncoderConfig
     from spodify.data.sources import list_sources
-    from spodify.encode import encode_sources, store_for
+    from spodify.encoder.encode import store_for
+    from spodify.pipeline.prepare import encode_sources
     from spodify.selection import chamfer_matrix, cluster_selection, surface_clouds
 
     cache = Path(args.cache).resolve()
@@ -217,9 +218,9 @@ def check_artifact(data, enc, cache, C, sq, D, n) -> None:
     the direct computation on the same shapes (data seed 0 = selection seed 0)."""
     from dataclasses import replace
 
-    from spodify.encode import prepare_artifact
+    from spodify.pipeline.prepare import prepare_artifact
     from spodify.selection import cluster_selection
-    from spodify.spectral_basis import SpectralArtifact
+    from spodify.encoder.artifact import SpectralArtifact
 
     art = prepare_artifact(replace(data, select="cluster", select_n=n), enc, cache, progress=False)
     a = SpectralArtifact.load(art)

@@ -35,14 +35,13 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
 
 R_TO_C = {64: 34, 256: 130}  # coif1 low-pass size of an R³ grid
 
 
 def artifact_for(cache: Path, R: int, rank: int = 512, n_fit: int = 900, n_heldout: int = 100) -> Path:
-    from spodify.spectral_basis import artifact_is_complete
-    from spodify.training.synthetic import make_synthetic_artifact
+    from spodify.encoder.artifact import artifact_is_complete
+    from spodify.testing import make_synthetic_artifact
 
     root = cache / f"bench-R{R}-r{rank}"
     if not artifact_is_complete(root):
@@ -157,7 +156,8 @@ def generation_worker(spec: dict) -> dict:
     import torch
 
     from spodify.diffusion.denoiser import MLPDenoiser
-    from spodify.diffusion.edm import EDMPrecond, sample
+    from spodify.diffusion.edm import EDMPrecond
+    from spodify.diffusion.sampling import sample
 
     torch.set_num_threads(spec.get("threads", 2))
     dev = torch.device("cuda" if torch.cuda.is_available() and spec.get("accelerator", "auto") != "cpu" else "cpu")

@@ -1,4 +1,4 @@
-# python evaluate.py run_dir=<training run>   (schema: spodify.evaluation.EvaluateConfig)
+# python evaluate.py run_dir=<training run>   (schema: spodify.pipeline.evaluate.EvaluateConfig)
 defaults:
   - evaluate_schema
   - _self_

@@ -5,43 +5,15 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
-import subprocess
 import tarfile
-import tempfile
 from pathlib import Path
 
 import pytest
 
+from spodify.testing import cgal_cache_dir, cgal_tarball
+
 ROOT = Path(__file__).resolve().parents[1]
-CGAL_CACHE = Path(os.environ.get("SPODIFY_TEST_CACHE", ROOT / ".cache" / "test-data")) / "cgal"
-CGAL_TARBALL = "usr/share/doc/libcgal-dev/data.tar.gz"
-
-
-def _cgal_tarball() -> Path | None:
-    """CGAL's data.tar.gz: installed, cached, or fetched with `apt-get download` (no root install)."""
-    system = Path("/") / CGAL_TARBALL
-    if system.exists():
-        return system
-    cached = CGAL_CACHE / "pkg" / CGAL_TARBALL
-    if cached.exists():
-        return cached
-    if shutil.which("apt-get") is None or shutil.which("dpkg-deb") is None:
-        return None
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            subprocess.run(["apt-get", "download", "libcgal-demo"], cwd=tmp, check=True, capture_output=True, timeout=300)
-        except (subprocess.SubprocessError, OSError):
-            try:  # package lists may be missing on a fresh machine
-                subprocess.run(["apt-get", "update", "-qq"], check=True, capture_output=True, timeout=300)
-                subprocess.run(["apt-get", "download", "libcgal-demo"], cwd=tmp, check=True, capture_output=True, timeout=300)
-            except (subprocess.SubprocessError, OSError):
-                return None
-        debs = list(Path(tmp).glob("libcgal-demo*.deb"))
-        if not debs:
-            return None
-        (CGAL_CACHE / "pkg").mkdir(parents=True, exist_ok=True)
-        subprocess.run(["dpkg-deb", "-x", str(debs[0]), str(CGAL_CACHE / "pkg")], check=True)
-    return cached if cached.exists() else None
+CGAL_CACHE = cgal_cache_dir(ROOT)
 
 
 # The CGAL meshes the tests and benchmarks read: (bytes, sha256 prefix) of Debian's libcgal-demo 5.5.
@@ -96,7 +68,7 @@ def cgal_meshes() -> Path:
     out = CGAL_CACHE / "meshes"
     if out.is_dir() and not _cgal_problems(out):
         return out
-    tarball = _cgal_tarball()
+    tarball = cgal_tarball(CGAL_CACHE)
     if tarball is None:
         reason = "CGAL's mesh data is unavailable (no libcgal-demo and `apt-get download libcgal-demo` failed)"
         if in_ci():

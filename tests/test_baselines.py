@@ -50,7 +50,7 @@ def test_oracle_draws_training_rows_without_replacement() -> None:
 def test_training_rows_never_include_the_heldout(tmp_path) -> None:
     """train_rows=all adds the unselected (projected) rows, never the held-out ones; references are
     the held-out ones only."""
-    from spodify.spectral_basis import SpectralArtifact
+    from spodify.encoder.artifact import SpectralArtifact
 
     r = 4
     art = SpectralArtifact(

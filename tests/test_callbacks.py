@@ -9,10 +9,10 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
-from spodify.decode import decode_features
+from spodify.encoder.decode import decode_features
 from spodify.metrics.pointclouds import meshes_to_pointclouds
 from spodify.training.callbacks import PreviewCallback
-from spodify.training.synthetic import make_synthetic_artifact
+from spodify.testing import make_synthetic_artifact
 
 D = 8
 
@@ -83,7 +83,7 @@ def test_fires_every_n_steps_on_rank_zero_only(art):
 
 
 def test_a_failing_decoder_warns_once_and_never_stops_training(art, monkeypatch):
-    import spodify.decode as dec
+    import spodify.encoder.decode as dec
 
     monkeypatch.setattr(dec, "decode_features", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("no decoder")))
     cb = PreviewCallback(num_samples=2)

@@ -12,7 +12,7 @@ from hydra.core.config_store import ConfigStore
 
 from spodify.config import ConfigError, register_configs, validate_config
 from spodify.data.sources import list_sources
-from spodify.evaluation import EvaluateConfig
+from spodify.pipeline.evaluate import EvaluateConfig
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 
@@ -162,7 +162,7 @@ def test_bad_evaluate_settings_are_named(overrides, message):
         validate_config(_compose("evaluate", *overrides), "evaluate")
     assert message in str(err.value)
     with pytest.raises(ConfigError, match="normalization"):  # the dataclass evaluate.py builds is checked too
-        from spodify.evaluation import evaluate
+        from spodify.pipeline.evaluate import evaluate
 
         evaluate(EvaluateConfig(samples="a", references="b", normalization="unit_ball"))
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from spodify.training.datamodule import SpectralDataModule
-from spodify.training.synthetic import make_synthetic_artifact
+from spodify.testing import make_synthetic_artifact
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from spodify.training.datamodule import DeviceBatches
-from spodify.training.synthetic import make_synthetic_artifact
+from spodify.testing import make_synthetic_artifact
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS, LOG_EVERY = 400, 25
@@ -86,14 +86,14 @@ def test_ddp_on_two_cpu_processes_matches_one_device(tmp_path):
     _, val_2 = _curve(tmp_path / "ddp", "val/loss")
     assert len(val_1) == len(val_2) == 2 and abs(val_2[-1] / val_1[-1] - 1) < 0.1
 
-    from spodify.generation import load_model
     from spodify.training.datamodule import SpectralDataModule
+    from spodify.training.module import load_module
 
     dm = SpectralDataModule(d=12, artifact_dir=art)
     dm.setup("fit")
     after = {}
     for name in ("one", "ddp"):
-        module, _ = load_model(tmp_path / name / "checkpoints" / "last.ckpt", device="cpu")
+        module = load_module(tmp_path / name / "checkpoints" / "last.ckpt")
         loss = module._loss_fn()
         with torch.no_grad():
             fixed = lambda net: loss(net, dm.train_alpha.repeat(20, 1), generator=torch.Generator().manual_seed(0)).loss.mean().item()  # noqa: E731

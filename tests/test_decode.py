@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from spodify.decode import decode_coefficients, field_to_mesh
-from spodify.limiter import LIMITERS, apply_limiter, surface_level
-from spodify.wavelet import dwt_lowpass, idwt_lowpass_torch
+from spodify.encoder.decode import decode_coefficients, field_to_mesh
+from spodify.encoder.limiter import LIMITERS, apply_limiter, surface_level
+from spodify.encoder.wavelet import dwt_lowpass, idwt_lowpass_torch
 
 R = 32
 CENTRE = np.array([0.08, -0.05, 0.03])
@@ -20,7 +20,7 @@ RADIUS = 0.27
 
 
 def sphere_sdf(R: int = R) -> np.ndarray:
-    x = (np.arange(R) + 0.5) / R - 0.5  # cell centres, as spodify.sdf
+    x = (np.arange(R) + 0.5) / R - 0.5  # cell centres, as spodify.encoder.sdf
     X, Y, Z = np.meshgrid(x, x, x, indexing="ij")
     return (np.sqrt((X - CENTRE[0]) ** 2 + (Y - CENTRE[1]) ** 2 + (Z - CENTRE[2]) ** 2) - RADIUS).astype(np.float32)
 

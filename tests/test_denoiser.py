@@ -16,7 +16,7 @@ from spodify.diffusion.loss import (
     loss_basis_materialized,
 )
 from spodify.diffusion.normalize import AlphaNormalizer
-from spodify.training.synthetic import make_synthetic_artifact
+from spodify.testing import make_synthetic_artifact
 
 torch.set_num_threads(1)
 

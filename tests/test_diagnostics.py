@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from spodify.config import DataConfig, EncoderConfig
-from spodify.diagnostics import truncation_grid
-from spodify.encode import prepare_artifact
-from spodify.spectral_basis import SpectralArtifact
-from spodify.store import CoefficientStore
+from spodify.viz.diagnostics import truncation_grid
+from spodify.pipeline.prepare import prepare_artifact
+from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.store import CoefficientStore
 
 
 @pytest.fixture(scope="module")

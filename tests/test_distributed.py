@@ -17,10 +17,12 @@ import distributed  # the dev extra installs it: a missing one is an error, not 
 
 from spodify.config import DataConfig, EncoderConfig  # noqa: E402
 from spodify.data.sources import ShapeSource, procedural_sources  # noqa: E402
-from spodify.distributed import LazyClient, fit_spectral_basis_dask  # noqa: E402
-from spodify.encode import encode_mesh, encode_sources, prepare_artifact, store_for  # noqa: E402
-from spodify.spectral_basis import SpectralArtifact, fit_spectral_basis  # noqa: E402
-from spodify.store import CoefficientStore  # noqa: E402
+from spodify.pipeline.dask_backend import LazyClient, fit_spectral_basis_dask  # noqa: E402
+from spodify.encoder.encode import encode_mesh, store_for
+from spodify.pipeline.prepare import encode_sources, prepare_artifact  # noqa: E402
+from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.basis import fit_spectral_basis  # noqa: E402
+from spodify.encoder.store import CoefficientStore  # noqa: E402
 
 R = 16
 N = 6

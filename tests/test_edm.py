@@ -7,18 +7,8 @@ import math
 import pytest
 import torch
 
-from spodify.diffusion.edm import (
-    EDMPrecond,
-    c_in,
-    c_noise,
-    c_out,
-    c_skip,
-    get_sigmas_karras,
-    invert,
-    loss_weight,
-    sample,
-    sample_training_sigma,
-)
+from spodify.diffusion.edm import EDMPrecond, c_in, c_noise, c_out, c_skip, loss_weight, sample_training_sigma
+from spodify.diffusion.sampling import get_sigmas_karras, invert, invert_heun, sample, sample_heun, sigmas
 
 torch.set_num_threads(1)
 
@@ -176,3 +166,26 @@ def test_inversion_round_trip():
     x0 = sample(denoiser, z, num_steps=128)
     z_back = invert(denoiser, x0, num_steps=128)
     assert ((z_back - z) ** 2).mean().sqrt().item() < 0.02
+
+
+def test_k_diffusion_shaped_api_is_the_sampler():
+    """sample() is sample_heun over sigmas(): latents × σ_0 in, the same float64 numbers out; invert likewise."""
+    torch.manual_seed(0)
+
+    class F(torch.nn.Module):  # a fixed nonlinear raw network
+        def __init__(self) -> None:
+            super().__init__()
+            self.lin = torch.nn.Linear(3, 3)
+
+        def forward(self, x, c):
+            return torch.tanh(self.lin(x)) * (1 + c[:, None])
+
+    net = EDMPrecond(F(), sigma_data=0.5)
+    z = torch.randn(5, 3, dtype=torch.float64)
+    s = sigmas(12, 0.002, 80.0, 5.0)
+    assert torch.equal(s, get_sigmas_karras(12, 0.002, 80.0, 5.0)) and s[-1] == 0
+    seen = []
+    x = sample_heun(net, z * s[0], s, callback=lambda info: seen.append(info["i"]))
+    assert torch.equal(x, sample(net, z, num_steps=12)) and seen == list(range(12))
+    up = s[:-1].flip(0)
+    assert torch.equal(invert_heun(net, x, up) / up[-1], invert(net, x, num_steps=12))

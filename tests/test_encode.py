@@ -15,12 +15,13 @@ import trimesh
 from spodify.config import DataConfig, EncoderConfig
 from spodify.data.meshio import MeshError, load_mesh
 from spodify.data.sources import ShapeSource, list_sources
-from spodify.decode import decode_coefficients
-from spodify.encode import encode_mesh, encode_sources, encoder_settings, prepare_artifact, store_for
-from spodify.normalize import normalization_transform
-from spodify.sdf import grid_points, sdf_grid, winding_number
-from spodify.store import CoefficientStore
-from spodify.wavelet import lowpass_shape
+from spodify.encoder.decode import decode_coefficients
+from spodify.encoder.encode import encode_mesh, encoder_settings, store_for
+from spodify.pipeline.prepare import encode_sources, prepare_artifact
+from spodify.encoder.normalize import normalization_transform
+from spodify.encoder.sdf import grid_points, sdf_grid, winding_number
+from spodify.encoder.store import CoefficientStore
+from spodify.encoder.wavelet import lowpass_shape
 
 R = 32
 
@@ -91,7 +92,8 @@ _WORKER = """
 import sys
 from spodify.config import EncoderConfig
 from spodify.data.sources import procedural_sources
-from spodify.encode import encode_sources, store_for
+from spodify.encoder.encode import store_for
+from spodify.pipeline.prepare import encode_sources
 store = store_for(EncoderConfig(resolution={R}), sys.argv[1])
 encode_sources(procedural_sources("chairs", {n}, 0), store, workers=0, progress=False)
 """
@@ -177,8 +179,8 @@ def test_signs_on_a_mesh_with_holes(cgal_meshes):
 @pytest.mark.slow
 def test_full_rank_reconstruction_of_real_meshes_is_close(cgal_meshes, tmp_path):
     """cow/elephant/fandisk at R=64 through a 3-shape basis, full rank: the low-pass floor."""
-    from spodify.reconstruction import reconstruct_sources
-    from spodify.spectral_basis import SpectralArtifact
+    from spodify.pipeline.reconstruct import reconstruct_sources
+    from spodify.encoder.artifact import SpectralArtifact
 
     folder = tmp_path / "real"
     folder.mkdir()

@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from spodify.data.procedural import generate_shape
-from spodify.evaluation import EvaluateConfig, evaluate, evaluate_sweep, run_overrides
+from spodify.pipeline.evaluate import EvaluateConfig, evaluate, evaluate_sweep, run_overrides
 
 
 def _folder(root: Path, family: str, start: int, n: int) -> Path:

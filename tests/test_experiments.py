@@ -14,7 +14,7 @@ from omegaconf import OmegaConf
 
 from spodify.config import DataConfig, EncoderConfig, register_configs
 from spodify.data.sources import list_sources
-from spodify.encode import check_d_fits, fit_rank_bound, split_ids
+from spodify.pipeline.prepare import check_d_fits, fit_rank_bound, split_ids
 from spodify.training.datamodule import SpectralDataModule
 
 CONF = Path(__file__).resolve().parents[1] / "conf"

@@ -14,9 +14,9 @@ import torch
 from omegaconf import OmegaConf
 
 from spodify.config import GenerateConfig, TrainConfig
-from spodify.generation import find_checkpoint, load_model, resolve_shape, run_generate, slerp
+from spodify.pipeline.generate import find_checkpoint, load_model, resolve_shape, run_generate, slerp
 from spodify.training.run import train
-from spodify.training.synthetic import make_synthetic_artifact
+from spodify.testing import make_synthetic_artifact
 
 torch.set_num_threads(1)
 warnings.filterwarnings("ignore", message=".*(LeafSpec|smaller than the logging interval|weights_only).*")
@@ -83,7 +83,7 @@ def test_sample_mode_writes_meshes_gallery_and_timings(run, tmp_path):
     assert alpha.shape == (5, 8) and np.isfinite(alpha).all()
     written = [m for m in res["meshes"] if m]
     # the meshes written are exactly the decodable ones among the saved α (decoded again here)
-    from spodify.decode import decode_features
+    from spodify.encoder.decode import decode_features
 
     again = decode_features(alpha, run["art"], progress=False)
     assert [m is not None for m in again] == [bool(f) for f in res["meshes"]]
@@ -111,13 +111,13 @@ def test_default_out_dir_and_seed_reproducible(run):
 
 
 def test_samples_are_denormalised_alpha(run):
-    module, art = load_model(find_checkpoint(run["run_dir"]), device="cpu")
+    gen, art = load_model(find_checkpoint(run["run_dir"]), device="cpu")
     z = torch.randn(4, 8, generator=torch.Generator().manual_seed(0))
-    alpha = module.sample_alpha(z, num_steps=8)
-    from spodify.diffusion.edm import sample
+    alpha = gen.sample_alpha(z, num_steps=8)
+    from spodify.diffusion.sampling import sample
 
-    x = sample(module.denoiser, z, num_steps=8).numpy()
-    np.testing.assert_allclose(alpha, (x + 3) / 6 * (module.normalizer.alpha_max - module.normalizer.alpha_min) + module.normalizer.alpha_min)
+    x = sample(gen.net, z, num_steps=8).numpy()
+    np.testing.assert_allclose(alpha, (x + 3) / 6 * (gen.normalizer.alpha_max - gen.normalizer.alpha_min) + gen.normalizer.alpha_min)
     # Rough sanity: samples live on the scale of the training α.
     span = art.features[:, :8].max(0) - art.features[:, :8].min(0)
     assert np.all(np.abs(alpha - art.features[:, :8].mean(0)) < 5 * span)
@@ -162,7 +162,7 @@ def test_slerp_is_spherical_not_linear():
 
 
 def test_reconstruct_mode_delegates(monkeypatch, tmp_path):
-    import spodify.reconstruction as rec
+    import spodify.pipeline.reconstruct as rec
 
     seen = {}
     monkeypatch.setattr(rec, "run_reconstruct", lambda cfg: seen.setdefault("cfg", cfg) and tmp_path)

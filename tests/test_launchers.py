@@ -15,7 +15,7 @@ import hydra_plugins.hydra_joblib_launcher  # noqa: F401  (the dev extra install
 import hydra_plugins.hydra_submitit_launcher  # noqa: F401
 
 from spodify.config import register_configs
-from spodify.training.synthetic import make_synthetic_artifact
+from spodify.testing import make_synthetic_artifact
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spodify.limiter import LIMITERS, apply_limiter, invert_limiter, surface_level
+from spodify.encoder.limiter import LIMITERS, apply_limiter, invert_limiter, surface_level
 
 F = np.array([-0.4, -0.1, -0.01, 0.0, 0.02, 0.1, 0.3], dtype=np.float32)
 

@@ -12,8 +12,8 @@ import trimesh
 
 from spodify.config import DataConfig, EncoderConfig
 from spodify.data.procedural import generate_shape
-from spodify.encode import prepare_artifact
-from spodify.pictures import (
+from spodify.pipeline.prepare import prepare_artifact
+from spodify.viz.pictures import (
     _columns_and_mean,
     alpha_pca,
     basis_columns,
@@ -22,8 +22,8 @@ from spodify.pictures import (
     tsne_perplexity,
     write_artifact_pictures,
 )
-from spodify.spectral_basis import SpectralArtifact
-from spodify.store import CoefficientStore
+from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.store import CoefficientStore
 
 
 @pytest.fixture(scope="module")

@@ -10,9 +10,9 @@ from omegaconf import OmegaConf
 
 from spodify.config import DataConfig, EncoderConfig, TrainConfig
 from spodify.diffusion.loss import check_basis_shortcut
-from spodify.encode import prepare_artifact
-from spodify.evaluation import EvaluateConfig, evaluate
-from spodify.spectral_basis import SpectralArtifact
+from spodify.pipeline.prepare import prepare_artifact
+from spodify.pipeline.evaluate import EvaluateConfig, evaluate
+from spodify.encoder.artifact import SpectralArtifact
 from spodify.training.run import train
 
 warnings.filterwarnings("ignore", message=".*(LeafSpec|smaller than the logging interval|weights_only).*")
@@ -40,7 +40,7 @@ def _metrics_by_hand(run_dir, art, n_points: int, seed: int = 0) -> dict:
 
     from spodify.config import DataConfig
     from spodify.data.sources import list_sources
-    from spodify.evaluation import pointclouds
+    from spodify.pipeline.evaluate import pointclouds
 
     gen = json.loads((run_dir / "samples" / "generation.json").read_text())
     files = gen["meshes"][: len(art.heldout_ids)]

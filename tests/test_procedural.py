@@ -177,9 +177,10 @@ def test_encoder_stops_on_a_generator_bug(monkeypatch: pytest.MonkeyPatch, tmp_p
     processes); it is never recorded as a failed mesh and skipped."""
     from spodify.data import procedural
     from spodify.data.sources import ShapeSource
-    from spodify.encode import encode_sources, encoder_settings
+    from spodify.encoder.encode import encoder_settings
+    from spodify.pipeline.prepare import encode_sources
     from spodify.config import EncoderConfig
-    from spodify.store import CoefficientStore
+    from spodify.encoder.store import CoefficientStore
 
     real = procedural._chair
 

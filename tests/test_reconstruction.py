@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from spodify.reconstruction import chamfer_pointflow, compare_meshes, _summary
+from spodify.pipeline.reconstruct import chamfer_pointflow, compare_meshes, _summary
 
 
 def test_chamfer_pointflow_is_squared_distances_both_ways():

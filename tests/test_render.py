@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from spodify.render import render_meshes, render_pairs
+from spodify.viz.render import render_meshes, render_pairs
 
 SIZE = 128
 

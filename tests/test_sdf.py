@@ -1,6 +1,6 @@
 """The fast SDF (`sdf_grid(method="fast")`) against independent references.
 
-References here do not share code with `spodify.sdf`'s fast path:
+References here do not share code with `spodify.encoder.sdf`'s fast path:
 - distances: brute force over every face with Ericson's closest-point-on-triangle
   (float64), and pcu's closest points (`method="exact"`);
 - signs: the exact generalised winding number (Van Oosterom–Strackee solid angles
@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from spodify import sdf as S
+from spodify.encoder import sdf as S
 from spodify.data.procedural import generate_shape
-from spodify.normalize import normalization_transform
+from spodify.encoder.normalize import normalization_transform
 
 # --------------------------------------------------------------------------- #
 # independent references
@@ -479,10 +479,10 @@ def test_wild_meshes_reconstruct_like_the_clean_one(cgal_meshes) -> None:
     Measured at R = 64: soup and flipped 1.00×, overlap 1.06×, holes 1.30× (the caps'
     surface across each hole differs from the removed faces)."""
     from spodify.config import EncoderConfig
-    from spodify.decode import decode_coefficients
-    from spodify.encode import encode_mesh, encoder_settings
-    from spodify.reconstruction import compare_meshes
-    from spodify.wavelet import lowpass_shape
+    from spodify.encoder.decode import decode_coefficients
+    from spodify.encoder.encode import encode_mesh, encoder_settings
+    from spodify.pipeline.reconstruct import compare_meshes
+    from spodify.encoder.wavelet import lowpass_shape
 
     R = 32
     settings = encoder_settings(EncoderConfig(resolution=R))

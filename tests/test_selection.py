@@ -14,7 +14,8 @@ import spodify.metrics
 from spodify.config import DataConfig, EncoderConfig
 from spodify.data.procedural import generate_shape, shape_params
 from spodify.data.sources import list_sources
-from spodify.encode import encode_sources, prepare_artifact, store_for
+from spodify.encoder.encode import store_for
+from spodify.pipeline.prepare import cluster_fit_ids, encode_sources, prepare_artifact
 from spodify.selection import (
     bandwidth,
     chamfer_matrix,
@@ -27,7 +28,7 @@ from spodify.selection import (
     select_representatives,
     surface_clouds,
 )
-from spodify.spectral_basis import SpectralArtifact
+from spodify.encoder.artifact import SpectralArtifact
 
 PER_FAMILY = 5
 FAMILIES = ("airplane", "pedestal", "four_legs", "torus")
@@ -192,6 +193,18 @@ def test_clouds_depend_on_the_key_only(tmp_path, families):
     np.testing.assert_array_equal(a, c)
 
 
+def test_select_representatives_returns_a_record_and_writes_only_its_caches(tmp_path, families):
+    ids = [f"{fam}-{i}" for i, (fam, _) in enumerate(families)]
+    meshes = [m for _, m in families]
+    keys = [f"key{i}" for i in range(len(ids))]
+    sel = select_representatives(ids, keys, lambda i: meshes[i], 4, seed=0, n_points=256, cache_dir=tmp_path / "c", progress=False)
+    assert len(sel.ids) == 4 and [i for i in ids if i in sel.ids] == sel.ids  # candidates' order
+    rec = sel.to_json()
+    assert rec["ids"] == sel.ids and sum(rec["cluster_sizes"]) == len(ids) and len(rec["labels"]) == len(ids)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c"]  # no selection.json, no picture: the pipeline writes those
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["chamfer", "clouds"]
+
+
 def test_chamfer_matrix_is_cached_and_resumes(tmp_path, monkeypatch, families):
     rng = np.random.default_rng(0)
     X = rng.random((11, 64, 3)).astype(np.float32)
@@ -260,18 +273,18 @@ def test_prepare_artifact_with_cluster_selection(family_folder, tmp_path, monkey
     keys = encode_sources(list_sources(data), store, workers=0, progress=False).keys
     monkeypatch.setattr(spodify.metrics, "pairwise_chamfer", lambda *a, **k: 1 / 0)
     monkeypatch.setattr("spodify.data.sources.ShapeSource.load", lambda self: 1 / 0)
-    assert select_representatives(cands, data, store, keys, art_dir, progress=False) == art.ids
+    assert cluster_fit_ids(cands, data, store, keys, art_dir, progress=False) == art.ids
     (art_dir / "selection.json").unlink()
-    assert select_representatives(cands, data, store, keys, art_dir, progress=False) == art.ids
+    assert cluster_fit_ids(cands, data, store, keys, art_dir, progress=False) == art.ids
     assert json.loads((art_dir / "selection.json").read_text())["chamfer_cached"] is True
     # another seed: still one representative per family, and deterministic
     other = tmp_path / "other"
     other.mkdir()
     data1 = DataConfig(**{**data.__dict__, "seed": 1})
-    a = select_representatives(cands, data1, store, keys, other, progress=False)
+    a = cluster_fit_ids(cands, data1, store, keys, other, progress=False)
     (other / "selection.json").unlink()
-    assert select_representatives(cands, data1, store, keys, other, progress=False) == a
+    assert cluster_fit_ids(cands, data1, store, keys, other, progress=False) == a
     assert sorted(i.split("_")[0] for i in a) == sorted(["airplane", "pedestal", "four", "torus"])
     # a bad n is refused
     with pytest.raises(ValueError, match="select_n"):
-        select_representatives(cands, DataConfig(**{**data.__dict__, "select_n": 21}), store, keys, None, progress=False)
+        cluster_fit_ids(cands, DataConfig(**{**data.__dict__, "select_n": 21}), store, keys, None, progress=False)

@@ -6,16 +6,10 @@ import numpy as np
 import pytest
 
 from spodify.config import DataConfig, EncoderConfig
-from spodify.encode import prepare_artifact, project_meshes, store_for
-from spodify.spectral_basis import (
-    SpectralArtifact,
-    artifact_is_complete,
-    fit_spectral_basis,
-    project,
-    reconstruct,
-    save_artifact,
-    truncation_errors,
-)
+from spodify.encoder.encode import project_meshes, store_for
+from spodify.pipeline.prepare import prepare_artifact
+from spodify.encoder.artifact import SpectralArtifact, artifact_is_complete, save_artifact
+from spodify.encoder.basis import fit_spectral_basis, project, reconstruct, truncation_errors
 
 R = 32
 
@@ -123,7 +117,7 @@ def test_basis_written_to_memmap_and_interrupted_artifact_not_loaded(tmp_path):
 
 
 def test_torch_decoder_matches_reference_path(artifact):
-    from spodify.decode import SpectralDecoder, coefficients_to_field
+    from spodify.encoder.decode import SpectralDecoder, coefficients_to_field
 
     art = artifact[0]
     dec = SpectralDecoder(art, 6)
@@ -144,7 +138,7 @@ def test_non_finite_rows_are_named():
 
 
 def test_basis_file_equals_in_memory_basis_and_partial_files_never_land(tmp_path):
-    from spodify.spectral_basis import BasisFileWriter
+    from spodify.encoder.basis import BasisFileWriter
 
     rng = np.random.default_rng(2)
     X = rng.normal(size=(12, 500)).astype(np.float32)

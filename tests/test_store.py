@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-import spodify.store as store_mod
+import spodify.encoder.store as store_mod
 from spodify.io import atomic_save_npy, atomic_write_json
-from spodify.store import CoefficientStore
+from spodify.encoder.store import CoefficientStore
 
 SETTINGS = {"resolution": 16, "limiter": "tanh"}
 

@@ -15,7 +15,7 @@ from spodify.config import TrainConfig
 from spodify.diffusion.loss import SpoDifyLoss
 from spodify.training.datamodule import DeviceBatches, SpectralDataModule
 from spodify.training.run import build, resolve_ckpt_path, train
-from spodify.training.synthetic import make_synthetic_artifact
+from spodify.testing import make_synthetic_artifact
 
 torch.set_num_threads(1)
 warnings.filterwarnings("ignore", message=".*(LeafSpec|smaller than the logging interval|weights_only).*")
@@ -117,9 +117,9 @@ def trained(art, tmp_path_factory):
 
 
 def test_short_training_decreases_loss(trained):
-    from spodify.generation import load_model
+    from spodify.training.module import load_module
 
-    module, _ = load_model(trained["run_dir"] / "checkpoints" / "last.ckpt", device="cpu")
+    module = load_module(trained["run_dir"] / "checkpoints" / "last.ckpt")
     loss = module._loss_fn()
     after = _det_loss(module.net, trained["dm"].train_alpha, loss)
     assert after < 0.9 * trained["before"], (trained["before"], after)
@@ -149,7 +149,8 @@ def test_run_json_and_logs(trained):
 
 
 def test_checkpoint_contents_and_ema(trained):
-    from spodify.generation import load_model
+    from spodify.pipeline.generate import load_model
+    from spodify.training.module import load_module
 
     ckpt_path = trained["run_dir"] / "checkpoints" / "last.ckpt"
     ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
@@ -161,16 +162,19 @@ def test_checkpoint_contents_and_ema(trained):
     assert info["artifact_hash"] == dm.artifact.content_hash and info["config"]["d"] == 12
     assert not any(k.startswith("V") for k in ckpt["state_dict"])  # no basis in the checkpoint
 
-    module, artifact = load_model(ckpt_path, device="cpu")
-    np.testing.assert_array_equal(module.normalizer.alpha_min, dm.normalizer.alpha_min)
-    np.testing.assert_array_equal(module.normalizer.alpha_max, dm.normalizer.alpha_max)
-    assert float(module.denoiser.sigma_data) == pytest.approx(dm.sigma_data)
+    gen, artifact = load_model(ckpt_path, device="cpu")  # torch only: no LightningModule is built
+    np.testing.assert_array_equal(gen.normalizer.alpha_min, dm.normalizer.alpha_min)
+    np.testing.assert_array_equal(gen.normalizer.alpha_max, dm.normalizer.alpha_max)
+    assert gen.sigma_data == pytest.approx(dm.sigma_data) and gen.d == 12
     # The sampling network is the EMA, and it differs from the raw weights.
-    assert module.denoiser is module.net_ema
     ema_w = ckpt["state_dict"]["net_ema.model.out.weight"]
-    torch.testing.assert_close(module.denoiser.model.out.weight, ema_w)
+    torch.testing.assert_close(gen.net.model.out.weight, ema_w)
     assert not torch.allclose(ema_w, ckpt["state_dict"]["net.model.out.weight"])
-    alpha = module.sample_alpha(torch.randn(3, 12), num_steps=8)
+    module = load_module(ckpt_path)
+    assert module.denoiser is module.net_ema
+    z = torch.randn(3, 12, generator=torch.Generator().manual_seed(0))
+    np.testing.assert_array_equal(module.sample_alpha(z, num_steps=8), gen.sample_alpha(z, num_steps=8))  # one code path
+    alpha = gen.sample_alpha(torch.randn(3, 12), num_steps=8)
     assert alpha.shape == (3, 12) and np.isfinite(alpha).all()
 
 
@@ -204,7 +208,7 @@ def test_resume_continues_at_saved_step(art, tmp_path):
 
 
 def test_hash_mismatch_fails_clearly(art, other_art, tmp_path):
-    from spodify.generation import load_model
+    from spodify.pipeline.generate import load_model
 
     train(tiny_cfg(art.root, **{"trainer.max_steps": 10}), run_dir=tmp_path)
     ckpt = tmp_path / "checkpoints" / "last.ckpt"

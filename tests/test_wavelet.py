@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import pywt
 
-from spodify.limiter import apply_limiter, invert_limiter, surface_level
-from spodify.wavelet import dwt_lowpass, idwt_lowpass, lowpass_shape
+from spodify.encoder.limiter import apply_limiter, invert_limiter, surface_level
+from spodify.encoder.wavelet import dwt_lowpass, idwt_lowpass, lowpass_shape
 
 
 @pytest.mark.parametrize("R,c", [(256, 130), (64, 34), (32, 18)])
@@ -23,7 +23,7 @@ def test_dwt_lowpass_matches_pywavelets(wavelet):
 @pytest.mark.parametrize("mode", ["symmetric", "reflect", "zero", "constant", "periodization"])
 @pytest.mark.parametrize("wavelet", ["coif1", "db3", "haar"])
 def test_lowpass_axis_matches_pywavelets_for_every_mode_and_odd_sizes(mode, wavelet):
-    from spodify.wavelet import lowpass_axis
+    from spodify.encoder.wavelet import lowpass_axis
 
     x = np.random.default_rng(1).normal(size=(13, 8, 21))
     for axis in range(3):
@@ -81,7 +81,7 @@ def test_limiter_levels_and_inverse():
 def test_torch_inverse_matches_pywavelets(wavelet, R):
     import torch
 
-    from spodify.wavelet import idwt_lowpass_torch
+    from spodify.encoder.wavelet import idwt_lowpass_torch
 
     rng = np.random.default_rng(3)
     c = lowpass_shape(R, wavelet)

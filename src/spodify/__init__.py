@@ -1,19 +1,17 @@
 """SpoDify: spectral-domain diffusion for 3D shape generation.
 
-Stages of the data flow, one module each:
+The folders are the stages of the data flow; each layer imports only the layers below it
+(docs/architecture.md, checked by tests/test_architecture.py):
+
+  io, config   atomic file writes and JSON; every schema and default
   data/        mesh sources (procedural families, folders, ShapeNet, ModelNet) and loading
-  normalize    bounding-box normalisation into the unit cube
-  sdf          signed distance grids (negative inside)
-  limiter      the tanh / clip / none limiter g(f) and its surface level
-  wavelet      one-level 3D DWT, low-pass block only, and its inverse
-  store        the per-mesh coefficient store (atomic, resumable, memory-mapped rows)
-  spectral_basis  SVD of the store, the spectral artifact on disk
-  encode       meshes -> artifact (the whole encoder), projection of new meshes
-  decode       spectral features -> meshes
-  diffusion/   EDM preconditioning, loss, sampler, MLP denoiser (no Lightning)
-  training/    LightningDataModule and LightningModule adapters
+  encoder/     learning-free, numpy: normalise, SDF, limiter, wavelet, store, SVD basis, artifact, decode
   metrics/     Chamfer, MMD, COV, 1-NNA, JSD, novelty, mesh quality
-  render       headless PNG pictures of meshes
+  selection    representative selection (Chamfer matrix, diffusion maps, k-means) as a record
+  diffusion/   pure torch: EDM, sampler, loss, denoiser, normaliser, Generator (a trained sampler)
+  viz/         headless pictures (render, artifact pictures, diagnostics)
+  pipeline/    orchestration behind train.py / generate.py / evaluate.py: prepare, Dask, generate, evaluate
+  training/    Lightning adapters: DataModule, LightningModule, callbacks, train(cfg)
 """
 
 __version__ = "0.1.0"

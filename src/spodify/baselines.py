@@ -6,7 +6,7 @@
             model): a diffusion model that does no better has learnt only mean and covariance
 
 Both return α (n, d) in the artifact's units (not normalised), ready for
-`spodify.decode.decode_features`.
+`spodify.encoder.decode.decode_features`.
 """
 
 from __future__ import annotations

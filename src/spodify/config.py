@@ -7,7 +7,7 @@ loss schema is built without generated methods (read it as `cfg.loss["lambda"]`)
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from enum import Enum
 from typing import Any, Optional
 
@@ -275,6 +275,8 @@ BASIS_MODES = ("closed_form", "materialize")
 EMBEDDINGS = ("fourier", "positional")
 GENERATE_MODES = ("sample", "interpolate", "reconstruct")
 TRAIN_ROWS = ("fit", "all")  # SpectralDataModule(train_rows=…): the fit shapes | every shape not held out
+FAMILIES = ("chairs", "airplanes")  # spodify.data.procedural
+LIMITERS = ("tanh", "clip", "none")  # spodify.encoder.limiter
 ALPHA_NORMALIZATIONS = ("minmax", "standard", "global")  # spodify.diffusion.normalize
 BASELINES = ("oracle", "gaussian")  # spodify.baselines
 BASELINE_GENERATORS = (None, *BASELINES)  # generate.py baseline=…
@@ -288,13 +290,26 @@ class ConfigError(ValueError):
     """A composed config with values no run can use; the message lists every bad key."""
 
 
-def _get(cfg: Any, dotted: str) -> Any:
+def cfg_value(cfg: Any, dotted: str, default: Any = None) -> Any:
+    """cfg's value at a dotted key ("data.select"), whether cfg is a DictConfig, a dict or a
+    dataclass; `default` where a key on the way is missing or the value is None."""
     node = cfg
     for part in dotted.split("."):
         if node is None:
-            return None
+            return default
         node = node.get(part) if hasattr(node, "get") else getattr(node, part, None)
-    return node
+    return default if node is None else node
+
+
+def as_dict(cfg: Any) -> dict:
+    """A plain dict of a config node (DictConfig resolved, enums as strings), dict or dataclass."""
+    if isinstance(cfg, dict):
+        return dict(cfg)
+    from omegaconf import OmegaConf
+
+    if OmegaConf.is_config(cfg):
+        return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)  # type: ignore[return-value]
+    return asdict(cfg)
 
 
 class _Checks:
@@ -303,7 +318,7 @@ class _Checks:
 
     def has(self, key: str) -> bool:
         head, _, last = key.rpartition(".")
-        node = _get(self.cfg, head) if head else self.cfg
+        node = cfg_value(self.cfg, head) if head else self.cfg
         if node is None:
             return False
         try:
@@ -313,7 +328,7 @@ class _Checks:
 
     def choice(self, key: str, allowed: Any) -> None:
         if self.has(key):
-            v = _get(self.cfg, key)
+            v = cfg_value(self.cfg, key)
             v = getattr(v, "value", v)  # enums
             if v not in tuple(allowed):
                 self.problems.append(f"{key}={v!r} is not one of: {', '.join(map(str, allowed))}")
@@ -322,7 +337,7 @@ class _Checks:
                hi_open: bool = False, optional: bool = False, integer: bool = False) -> None:
         if not self.has(key):
             return
-        v = _get(self.cfg, key)
+        v = cfg_value(self.cfg, key)
         if v is None and optional:
             return
         kind = "an integer" if integer else "a number"
@@ -339,13 +354,11 @@ class _Checks:
 
 def _check_data(c: _Checks) -> None:
     c.choice("data.source", DATA_SOURCES)
-    if _get(c.cfg, "data.source") == "procedural":
-        from spodify.data.procedural import FAMILIES
-
+    if cfg_value(c.cfg, "data.source") == "procedural":
         c.choice("data.family", FAMILIES)
         c.number("data.num_shapes", 1, integer=True)
     c.choice("data.select", SELECT_MODES)
-    if _get(c.cfg, "data.select") in ("random", "cluster"):
+    if cfg_value(c.cfg, "data.select") in ("random", "cluster"):
         c.number("data.select_n", 1, integer=True)
     c.choice("data.split", MODELNET_SPLITS)
     c.number("data.heldout_fraction", 0.0, 1.0, hi_open=True)
@@ -355,15 +368,13 @@ def _check_data(c: _Checks) -> None:
 def _check_encoder(c: _Checks) -> None:
     import pywt
 
-    from spodify.limiter import LIMITERS
-
     c.number("encoder.resolution", MIN_RESOLUTION, integer=True)
     c.number("encoder.pad", 0.0, 0.5, hi_open=True)
     c.choice("encoder.limiter", LIMITERS)
     c.number("encoder.tanh_scale", 0.0, lo_open=True)
     c.number("encoder.clip_value", 0.0, lo_open=True)
     c.choice("encoder.wavelet", pywt.wavelist(kind="discrete"))
-    # the decoder's inverse DWT (spodify.wavelet.idwt_lowpass_torch) has no periodic modes
+    # the decoder's inverse DWT (spodify.encoder.wavelet.idwt_lowpass_torch) has no periodic modes
     c.choice("encoder.wavelet_mode", [m for m in pywt.Modes.modes if m not in ("periodic", "periodization")])
     c.number("encoder.max_rank", 1, integer=True)
     c.number("encoder.workers", 0, integer=True)
@@ -373,7 +384,7 @@ def _check_sampler(c: _Checks) -> None:
     c.number("sampler.num_steps", 1, integer=True)
     c.number("sampler.sigma_min", 0.0, lo_open=True)
     c.number("sampler.sigma_max", 0.0, lo_open=True)
-    lo, hi = _get(c.cfg, "sampler.sigma_min"), _get(c.cfg, "sampler.sigma_max")
+    lo, hi = cfg_value(c.cfg, "sampler.sigma_min"), cfg_value(c.cfg, "sampler.sigma_max")
     if isinstance(lo, (int, float)) and isinstance(hi, (int, float)) and 0 < hi <= lo:
         c.problems.append(f"sampler.sigma_max={hi!r} must exceed sampler.sigma_min={lo!r}")
     c.number("sampler.rho", 0.0, lo_open=True)
@@ -428,7 +439,7 @@ def validate_config(cfg: Any, kind: str) -> None:
     """Check a composed config before any work; raise ConfigError naming each bad key.
 
     kind: "train" (TrainConfig), "generate" (GenerateConfig) or "evaluate"
-    (spodify.evaluation.EvaluateConfig). Every choice is checked against its allowed
+    (spodify.pipeline.evaluate.EvaluateConfig). Every choice is checked against its allowed
     values and every size or setting against its range, so a typo such as
     encoder.limiter=tanhh or d=0 fails at once, not after encoding a data set.
     Keys missing from `cfg` are skipped (a partial config from a test or a script).
@@ -436,13 +447,13 @@ def validate_config(cfg: Any, kind: str) -> None:
     c = _Checks(cfg)
     if kind == "train":
         _check_train(c)
-        if not _get(cfg, "artifact_dir"):
+        if not cfg_value(cfg, "artifact_dir"):
             _check_data(c)
             _check_encoder(c)
         _check_sampler(c)
     elif kind == "generate":
         _check_generate(c)
-        if _get(cfg, "mode") == "reconstruct":  # the basis is built from data + encoder, inputs= or not
+        if cfg_value(cfg, "mode") == "reconstruct":  # the basis is built from data + encoder, inputs= or not
             _check_data(c)
             _check_encoder(c)
         else:

@@ -37,8 +37,9 @@ Caching (everything a rerun needs is on disk, default root `<store>/selection/`)
     chamfer/<digest>.npy        the N × N matrix for an ordered list of keys
     chamfer/<digest>.parts/     finished row strips of an interrupted computation
 The row strips make an N² computation resumable: a killed run redoes at most one strip.
-The selection itself is written to `<art_dir>/selection.json` (and reused when its
-inputs match) with `<art_dir>/diffusion_map.png`.
+`select_representatives` returns a `Selection` record; `spodify.pipeline.prepare` writes it
+to `<art_dir>/selection.json` (and reuses it when its inputs match) with
+`<art_dir>/diffusion_map.png` (spodify.viz.pictures).
 """
 
 from __future__ import annotations
@@ -46,7 +47,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,8 +56,7 @@ import numpy as np
 import scipy.linalg
 from tqdm.auto import tqdm
 
-from spodify.io import atomic_save_npy, atomic_write_json
-from spodify.store import CoefficientStore
+from spodify.io import atomic_save_npy
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +79,9 @@ __all__ = [
     "bandwidth",
     "knn_bandwidth",
     "median_bandwidth",
+    "Selection",
     "select_representatives",
+    "selection_inputs",
     "surface_clouds",
 ]
 
@@ -363,6 +364,7 @@ class ClusterSelection:
     representatives: np.ndarray  # (n,) candidate indices, ascending
     labels: np.ndarray  # (N,) cluster of each candidate; cluster c ↔ representatives[c]
     dmap: DiffusionMap
+    seed: int = 0  # k-means' random_state
 
     @property
     def cluster_sizes(self) -> np.ndarray:
@@ -380,105 +382,102 @@ def cluster_selection(
     """Diffusion maps of D, then k-means with n clusters and one representative each."""
     dmap = diffusion_maps(D, n_eigenpairs=n_eigenpairs, epsilon=epsilon)
     reps, labels = kmeans_representatives(dmap.coordinates, n, seed=seed, n_init=n_init)
-    return ClusterSelection(representatives=reps, labels=labels, dmap=dmap)
+    return ClusterSelection(representatives=reps, labels=labels, dmap=dmap, seed=seed)
 
 
 # --------------------------------------------------------------------------- #
-# the pipeline entry called by spodify.encode.select_fit_ids
+# the whole selection, as a record (spodify.pipeline.prepare writes it and its picture)
 # --------------------------------------------------------------------------- #
-def _cfg(data_cfg, name: str, default):
-    value = getattr(data_cfg, name, None) if not isinstance(data_cfg, dict) else data_cfg.get(name)
-    return default if value is None else value
-
-
-def _mesh_loader(data_cfg, candidates: Sequence[str]) -> Callable[[int], object]:
-    from spodify.data.sources import list_sources
-
-    by_id: dict | None = None
-
-    def load(i: int):
-        nonlocal by_id
-        if by_id is None:
-            by_id = {s.id: s for s in list_sources(data_cfg)}
-        return by_id[candidates[i]].load()
-
-    return load
-
-
-def select_representatives(
-    candidates: list[str],
-    data_cfg,
-    store: CoefficientStore,
-    keys: dict[str, str],
-    art_dir: Path | None = None,
-    *,
-    n_points: int | None = None,
-    n_eigenpairs: int | None = None,
-    epsilon: float | str | None = None,
-    cache_dir: str | Path | None = None,
-    device=None,
-    progress: bool = True,
-) -> list[str]:
-    """The `data.select=cluster` fit set: `data.select_n` representatives, in candidates' order.
-
-    Meshes are loaded from `list_sources(data_cfg)` (only for clouds not yet cached);
-    the Chamfer matrix is cached under `cache_dir` (default `<store.root>/selection`)
-    keyed by the candidates' store keys; k-means uses `random_state=data.seed`.
-    Optional config keys `data.select_points` (P, default 2048),
-    `data.select_eigenpairs` (k, default 64) and `data.select_bandwidth` (a number,
-    "knn" (default) or "median") are read when present; the keyword arguments win.
-    With `art_dir`, writes `selection.json` and `diffusion_map.png` there, and returns
-    the ids of an existing `selection.json` whose inputs match without recomputing.
-    """
-    t_start = time.perf_counter()
-    n = int(data_cfg.select_n)
-    seed = int(data_cfg.seed)
-    n_points = int(n_points or _cfg(data_cfg, "select_points", DEFAULT_POINTS))
-    n_eigenpairs = int(n_eigenpairs or _cfg(data_cfg, "select_eigenpairs", DEFAULT_EIGENPAIRS))
-    epsilon = epsilon if epsilon is not None else _cfg(data_cfg, "select_bandwidth", "knn")
-    if not 1 <= n <= len(candidates):
-        raise ValueError(f"data.select=cluster needs 1 <= data.select_n <= {len(candidates)} (got {n})")
-    cand_keys = [keys[c] for c in candidates]
+def selection_inputs(keys: Sequence[str], n: int, seed: int, n_points: int, n_eigenpairs: int, epsilon: float | str) -> tuple[dict, str]:
+    """What a selection depends on, and its digest (a cached selection is reused only when it matches)."""
     inputs = {
         "version": SELECTION_VERSION,
         "cloud_version": CLOUD_VERSION,
-        "keys": cand_keys,
+        "keys": list(keys),
         "n": n,
         "seed": seed,
         "n_points": n_points,
         "n_eigenpairs": n_eigenpairs,
         "bandwidth": epsilon,
     }
-    inputs_digest = hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()[:16]
-    sel_path = Path(art_dir) / "selection.json" if art_dir is not None else None
-    if sel_path is not None and sel_path.exists():
-        try:
-            prev = json.loads(sel_path.read_text())
-        except (OSError, json.JSONDecodeError):
-            prev = {}
-        if prev.get("inputs_digest") == inputs_digest and prev.get("candidates") == list(candidates):
-            log.info("selection: reusing %s", sel_path)
-            return list(prev["ids"])
+    return inputs, hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()[:16]
 
-    if n == len(candidates):
-        chosen = list(candidates)
-        if sel_path is not None:
-            atomic_write_json(sel_path, {"ids": chosen, "candidates": list(candidates), "inputs_digest": inputs_digest,
-                                         "note": "select_n equals the number of candidates: all selected"})
-        return chosen
 
-    root = Path(cache_dir) if cache_dir is not None else Path(store.root) / "selection"
+@dataclass
+class Selection:
+    """The representatives of N candidates and how they were found (`select_representatives`)."""
+
+    ids: list[str]  # the chosen candidates, in candidates' order; cluster c is represented by ids[c]
+    candidates: list[str]
+    result: ClusterSelection
+    n_points: int
+    epsilon_rule: str | float
+    chamfer_cached: bool
+    chamfer_matrix: str | None
+    timing: dict[str, float]
+    inputs_digest: str
+
+    def to_json(self) -> dict:
+        """The record written as selection.json."""
+        dmap, rule = self.result.dmap, self.epsilon_rule
+        return {
+            "ids": self.ids,
+            "cluster_sizes": self.result.cluster_sizes.tolist(),  # aligned with ids
+            "candidates": self.candidates,
+            "labels": self.result.labels.tolist(),  # aligned with candidates
+            "representative_index": self.result.representatives.tolist(),
+            "embedding": np.round(dmap.coordinates, 8).tolist(),
+            "epsilon": dmap.epsilon,
+            "bandwidth_rule": _RULES.get(rule, "given") if isinstance(rule, str) else "given",
+            "eigenvalues": dmap.eigenvalues.tolist(),
+            "trivial_eigenvalue": dmap.trivial_eigenvalue,
+            "alpha": dmap.alpha,
+            "t": dmap.t,
+            "n": len(self.ids),
+            "seed": self.result.seed,
+            "n_points": self.n_points,
+            "n_eigenpairs": int(dmap.eigenvalues.shape[0]),
+            "chamfer": "PointFlow CD (squared NN distances, both directions summed), unit-cube clouds",
+            "chamfer_cached": self.chamfer_cached,
+            "chamfer_matrix": self.chamfer_matrix,
+            "timing": self.timing,
+            "inputs_digest": self.inputs_digest,
+        }
+
+
+def select_representatives(
+    candidates: Sequence[str],
+    keys: Sequence[str],
+    load_mesh: Callable[[int], "object"],
+    n: int,
+    seed: int = 0,
+    n_points: int = DEFAULT_POINTS,
+    n_eigenpairs: int = DEFAULT_EIGENPAIRS,
+    epsilon: float | str = "knn",
+    cache_dir: str | Path | None = None,
+    device=None,
+    progress: bool = True,
+) -> Selection:
+    """n representatives of the candidates (ids, with store keys `keys`), in candidates' order.
+
+    `load_mesh(i)` returns candidate i's trimesh (called only for clouds not yet cached);
+    clouds and the Chamfer matrix are cached under `cache_dir` (clouds/, chamfer/) keyed by
+    the keys; k-means uses `random_state=seed`. Needs 1 <= n < len(candidates).
+    """
+    t_start = time.perf_counter()
+    if not 1 <= n < len(candidates):
+        raise ValueError(f"need 1 <= n < {len(candidates)} representatives, got {n}")
+    root = Path(cache_dir) if cache_dir is not None else None
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
-    load = _mesh_loader(data_cfg, candidates)
 
     def clouds() -> np.ndarray:
         t = time.perf_counter()
-        X = surface_clouds(cand_keys, load, n_points, cache_dir=root / "clouds", progress=progress)
+        X = surface_clouds(keys, load_mesh, n_points, cache_dir=root / "clouds" if root else None, progress=progress)
         timing["clouds_s"] = time.perf_counter() - t
         return X
 
-    D, cached = chamfer_matrix(clouds, cand_keys, cache_dir=root / "chamfer", n_points=n_points, device=device, progress=progress)
+    D, cached = chamfer_matrix(clouds, keys, cache_dir=root / "chamfer" if root else None, n_points=n_points, device=device, progress=progress)
     timing["chamfer_total_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     dmap = diffusion_maps(D, n_eigenpairs=n_eigenpairs, epsilon=epsilon)
@@ -486,40 +485,17 @@ def select_representatives(
     t0 = time.perf_counter()
     reps, labels = kmeans_representatives(dmap.coordinates, n, seed=seed)
     timing["kmeans_s"] = time.perf_counter() - t0
-    chosen = [candidates[i] for i in reps]
-    sizes = np.bincount(labels, minlength=len(reps))
-
-    if sel_path is not None:
-        from spodify.pictures import plot_diffusion_map
-
-        timing["total_s"] = time.perf_counter() - t_start
-        record = {
-            "ids": chosen,
-            "cluster_sizes": sizes.tolist(),  # aligned with ids: cluster c is represented by ids[c]
-            "candidates": list(candidates),
-            "labels": labels.tolist(),  # aligned with candidates
-            "representative_index": reps.tolist(),
-            "embedding": np.round(dmap.coordinates, 8).tolist(),
-            "epsilon": dmap.epsilon,
-            "bandwidth_rule": _RULES.get(epsilon, "given") if isinstance(epsilon, str) else "given",
-            "eigenvalues": dmap.eigenvalues.tolist(),
-            "trivial_eigenvalue": dmap.trivial_eigenvalue,
-            "alpha": dmap.alpha,
-            "t": dmap.t,
-            "n": n,
-            "seed": seed,
-            "n_points": n_points,
-            "n_eigenpairs": int(dmap.eigenvalues.shape[0]),
-            "chamfer": "PointFlow CD (squared NN distances, both directions summed), unit-cube clouds",
-            "chamfer_cached": cached,
-            "chamfer_matrix": str(root / "chamfer" / f"{_matrix_digest(cand_keys, n_points)}.npy"),
-            "timing": timing,
-            "inputs_digest": inputs_digest,
-        }
-        atomic_write_json(sel_path, record)
-        try:
-            plot_diffusion_map(dmap.coordinates, labels, reps, Path(art_dir) / "diffusion_map.png", eigenvalues=dmap.eigenvalues)
-        except Exception as exc:  # a picture never stops an artifact
-            log.warning("selection: diffusion_map.png not written: %s", exc)
-    log.info("selection: %d of %d candidates in %.1f s (%s)", n, len(candidates), time.perf_counter() - t_start, timing)
-    return chosen
+    timing["total_s"] = time.perf_counter() - t_start
+    _, digest = selection_inputs(keys, n, seed, n_points, n_eigenpairs, epsilon)
+    log.info("selection: %d of %d candidates in %.1f s (%s)", n, len(candidates), timing["total_s"], timing)
+    return Selection(
+        ids=[candidates[i] for i in reps],
+        candidates=list(candidates),
+        result=ClusterSelection(representatives=reps, labels=labels, dmap=dmap, seed=seed),
+        n_points=n_points,
+        epsilon_rule=epsilon,
+        chamfer_cached=cached,
+        chamfer_matrix=str(root / "chamfer" / f"{_matrix_digest(keys, n_points)}.npy") if root else None,
+        timing=timing,
+        inputs_digest=digest,
+    )

@@ -21,6 +21,8 @@ import manifold3d
 import numpy as np
 import trimesh
 
+from spodify.config import FAMILIES  # the choices, defined once
+
 __all__ = [
     "FAMILIES",
     "PROCEDURAL_VERSION",
@@ -35,7 +37,6 @@ __all__ = [
     "ProceduralError",
 ]
 
-FAMILIES: tuple[str, ...] = ("chairs", "airplanes")
 PROCEDURAL_VERSION: str = "1"
 
 CHAIR_BASES: tuple[str, ...] = ("four_legs", "pedestal", "sled")

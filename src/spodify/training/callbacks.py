@@ -2,7 +2,7 @@
 
 Every `every_n_steps` optimiser steps: sample `num_samples` α with the EMA network
 (fixed latents, so previews are comparable across steps), decode them with
-`spodify.decode.decode_features`, render a grid with `spodify.render.render_meshes`
+`spodify.encoder.decode.decode_features`, render a grid with `spodify.viz.render.render_meshes`
 (TensorBoard image `preview/samples` and `<run_dir>/previews/step_XXXXXXX.png`), add
 the first `num_meshes` as TensorBoard meshes, and log
 
@@ -67,7 +67,7 @@ class PreviewCallback(pl.Callback):
         metrics: dict[str, float] = {}
         dm = trainer.datamodule
         try:
-            from spodify.decode import decode_features
+            from spodify.encoder.decode import decode_features
 
             meshes = decode_features(alpha, dm.artifact, progress=False)
         except Exception as e:  # noqa: BLE001 — the decoder is optional during training
@@ -96,7 +96,7 @@ class PreviewCallback(pl.Callback):
 
     def _images(self, meshes, writer, step: int) -> None:
         try:
-            from spodify.render import render_meshes
+            from spodify.viz.render import render_meshes
 
             path = self.out_dir / f"step_{step:07d}.png" if self.out_dir is not None else None
             if path is not None:
@@ -111,7 +111,7 @@ class PreviewCallback(pl.Callback):
     def _references(self, dm) -> Optional[np.ndarray]:
         """Point clouds of (up to num_references) held-out shapes decoded from their α, cached."""
         if self._refs is None:
-            from spodify.decode import decode_features
+            from spodify.encoder.decode import decode_features
             from spodify.metrics.pointclouds import meshes_to_pointclouds
 
             art = dm.artifact

@@ -24,7 +24,7 @@ from torch.utils.data import DataLoader, TensorDataset
 
 from spodify.config import TRAIN_ROWS
 from spodify.diffusion.normalize import NORMALIZATIONS, AlphaNormalizer
-from spodify.spectral_basis import SpectralArtifact
+from spodify.encoder.artifact import SpectralArtifact
 
 
 class DeviceBatches:
@@ -113,7 +113,7 @@ class SpectralDataModule(pl.LightningDataModule):
     """Spectral features of one artifact, truncated to d and normalised.
 
     artifact_dir: an existing artifact; otherwise `prepare_data` builds (or reuses) the
-    one for data_cfg + encoder_cfg in cache_dir via `spodify.encode.prepare_artifact`.
+    one for data_cfg + encoder_cfg in cache_dir via `spodify.pipeline.prepare.prepare_artifact`.
     train_rows: "fit" trains on the basis's fit shapes; "all" also on the shapes the basis
     was not fitted on (data.select=random|cluster) projected onto it, α = C V_d. Validation
     rows are the held-out shapes only.
@@ -157,7 +157,7 @@ class SpectralDataModule(pl.LightningDataModule):
 
     def prepare_data(self) -> None:
         if self.artifact_dir is None:
-            from spodify.encode import check_d_fits, prepare_artifact
+            from spodify.pipeline.prepare import check_d_fits, prepare_artifact
 
             check_d_fits(self.d, self.data_cfg, self.encoder_cfg)  # before minutes of encoding, not after
             self.artifact_dir = Path(prepare_artifact(self.data_cfg, self.encoder_cfg, self.cache_dir, progress=self.progress))
@@ -169,7 +169,7 @@ class SpectralDataModule(pl.LightningDataModule):
             self.prepare_data()
         self.artifact = SpectralArtifact.load(self.artifact_dir)
         if self._artifact_given:
-            from spodify.encode import report_artifact_left_out
+            from spodify.pipeline.prepare import report_artifact_left_out
 
             report_artifact_left_out(self.artifact)
         if self.d > self.artifact.rank:

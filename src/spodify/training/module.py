@@ -31,28 +31,14 @@ from typing import Any, Optional
 import lightning.pytorch as pl
 import numpy as np
 import torch
-from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
 
 from spodify.diffusion.denoiser import count_parameters
 from spodify.diffusion.edm import EDMPrecond
+from spodify.diffusion.generator import CHECKPOINT_KEY, Generator, build_network, check_artifact_hash, load_checkpoint
 from spodify.diffusion.loss import SpoDifyLoss
 from spodify.diffusion.normalize import AlphaNormalizer
-
-CHECKPOINT_KEY = "spodify"
-
-
-def check_artifact_hash(info: dict, artifact_dir: str | Path, artifact_hash: str, ckpt_path: str | Path | None = None) -> None:
-    """Raise ValueError if a checkpoint's artifact is not the one at hand (different content hash)."""
-    if info.get("artifact_hash") != artifact_hash:
-        where = f"checkpoint {ckpt_path}" if ckpt_path else "the checkpoint"
-        raise ValueError(
-            f"{where} was trained on the spectral artifact {info.get('artifact_dir')} "
-            f"(content hash {info.get('artifact_hash')}), but the artifact now in use is {artifact_dir} "
-            f"(content hash {artifact_hash}). Its α statistics and basis would not match: use the original "
-            f"artifact (pass its directory) or train a new run."
-        )
 
 
 def sigma_bin_edges(P_mean: float, P_std: float, bins: int) -> Tensor:
@@ -89,7 +75,7 @@ class SpoDifyModule(pl.LightningModule):
         self.cfg = OmegaConf.create(container)
         c = self.cfg
         self.d = int(c.d)
-        self.net = EDMPrecond(instantiate(c.model, d=self.d), sigma_data=1.0)
+        self.net = EDMPrecond(build_network(c.model, self.d), sigma_data=1.0)
         self.net_ema = copy.deepcopy(self.net).requires_grad_(False) if c.ema.enabled else None
         self.num_parameters = count_parameters(self.net)
         self.lam = float(c.loss["lambda"])
@@ -386,22 +372,26 @@ class SpoDifyModule(pl.LightningModule):
 
     # --------------------------------------------------------------------- sampling
 
-    @torch.no_grad()
+    def generator(self) -> Generator:
+        """The trained sampler (EMA network, normaliser, the run's sampler settings), no Lightning in it."""
+        assert self.normalizer is not None, "no data statistics: load a checkpoint or fit first"
+        return Generator(self.denoiser, self.normalizer, self.cfg.sampler, self.info)
+
     def sample_alpha(self, latents: Tensor, progress: bool = False, **sampler_kwargs: Any) -> np.ndarray:
         """Latents (B, d) standard normal → denormalised α (B, d) float64 numpy, with the EMA network."""
-        from spodify.diffusion.edm import sample
-
-        s = self.cfg.sampler
-        kw = dict(num_steps=s.num_steps, sigma_min=s.sigma_min, sigma_max=s.sigma_max, rho=s.rho, S_churn=s.S_churn)
-        kw.update(sampler_kwargs)
-        was_training = self.denoiser.training
-        self.denoiser.eval()
-        try:
-            x = sample(self.denoiser, latents.to(self.device), progress=progress, **kw)
-        finally:
-            self.denoiser.train(was_training)
-        assert self.normalizer is not None, "no data statistics: load a checkpoint or fit first"
-        return self.normalizer.denormalize(x.cpu().numpy())
+        return self.generator().sample_alpha(latents, progress=progress, **sampler_kwargs)
 
 
-__all__ = ["SpoDifyModule", "check_artifact_hash", "sigma_bin_edges", "CHECKPOINT_KEY"]
+def load_module(ckpt_path: str | Path, device: str | torch.device = "cpu") -> SpoDifyModule:
+    """The whole LightningModule of a checkpoint (both networks, the loss, α statistics), in eval mode.
+
+    For sampling, `spodify.diffusion.generator.Generator.from_checkpoint` needs no Lightning.
+    """
+    ckpt = load_checkpoint(ckpt_path)
+    module = SpoDifyModule(ckpt["hyper_parameters"]["cfg"])
+    module.on_load_checkpoint(ckpt)
+    module.load_state_dict(ckpt["state_dict"])
+    return module.to(device).eval()
+
+
+__all__ = ["SpoDifyModule", "check_artifact_hash", "load_module", "sigma_bin_edges", "CHECKPOINT_KEY"]

@@ -1,13 +1,13 @@
 """generate.py's body: a trained run → sampled α → meshes, interpolations, or reconstructions.
 
 mode=sample       num_samples EMA samples (EDM Heun, sampler.*), denormalised, decoded with
-                  spodify.decode.decode_features → <out_dir>/sample_0000.obj …, alpha.npy,
+                  spodify.encoder.decode.decode_features → <out_dir>/sample_0000.obj …, alpha.npy,
                   gallery.png, generation.json (seconds per object: sampling and decoding)
 mode=interpolate  two shapes of the artifact (ids, or indices into its fit shapes) →
                   interpolate_steps shapes between them, in the model's latent space
                   (PF-ODE inversion + slerp, interpolate_space=latent) or linearly in α
                   (interpolate_space=alpha) → interp_00.obj …, gallery.png (a strip)
-mode=reconstruct  spodify.reconstruction.run_reconstruct(cfg) (encoder round trip, no model)
+mode=reconstruct  spodify.pipeline.reconstruct.run_reconstruct(cfg) (encoder round trip, no model)
 
 The checkpoint (<run_dir>/checkpoints/last.ckpt, or ckpt=<file>) carries the EMA weights,
 α_min/α_max, σ_data and the artifact's path and content hash; the artifact is loaded
@@ -25,14 +25,8 @@ import torch
 
 from spodify.data.meshio import save_mesh
 from spodify.io import atomic_write_json
-from spodify.spectral_basis import SpectralArtifact
-from spodify.training.module import CHECKPOINT_KEY, SpoDifyModule, check_artifact_hash
-
-
-def resolve_device(device: str = "auto") -> torch.device:
-    if device in (None, "auto"):
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+from spodify.encoder.artifact import SpectralArtifact
+from spodify.diffusion.generator import Generator, check_artifact_hash, sampler_kwargs
 
 
 def find_checkpoint(run_dir: Optional[str | Path], ckpt: Optional[str] = "last") -> Path:
@@ -59,14 +53,14 @@ def load_artifact_for(info: dict, artifact_dir: Optional[str | Path] = None, ckp
             raise FileNotFoundError(f"the run's artifact {path} is gone; pass artifact_dir=<its new location>")
         from omegaconf import OmegaConf
 
-        from spodify.encode import prepare_artifact
+        from spodify.pipeline.prepare import prepare_artifact
 
         print(f"[generate] artifact {path} is missing: rebuilding it from the run's data and encoder config")
         c = OmegaConf.create(cfg)
         path = Path(prepare_artifact(c.data, c.encoder, c.paths.cache_dir))
     artifact = SpectralArtifact.load(path)
     check_artifact_hash(info, path, artifact.content_hash, ckpt_path)
-    from spodify.encode import report_artifact_left_out
+    from spodify.pipeline.prepare import report_artifact_left_out
 
     report_artifact_left_out(artifact)  # the shapes this run never saw, and why
     return artifact
@@ -74,28 +68,16 @@ def load_artifact_for(info: dict, artifact_dir: Optional[str | Path] = None, ckp
 
 def load_model(
     ckpt_path: str | Path, device: str | torch.device = "auto", artifact_dir: Optional[str | Path] = None
-) -> tuple[SpoDifyModule, SpectralArtifact]:
-    """A trained SpoDifyModule (EMA weights in `.denoiser`, α statistics restored) and its artifact."""
+) -> tuple[Generator, SpectralArtifact]:
+    """A run's trained sampler (EMA network, α statistics; torch only, no Lightning) and its artifact."""
     ckpt_path = Path(ckpt_path)
-    device = resolve_device(device) if isinstance(device, str) else device
-    from spodify.config import EncoderBackend
-
-    # plain data only, plus the one enum a run's config carries (encoder.backend)
-    with torch.serialization.safe_globals([EncoderBackend]):
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-    info = ckpt.get(CHECKPOINT_KEY)
-    if info is None:
-        raise ValueError(f"{ckpt_path} is not a SpoDify checkpoint (no '{CHECKPOINT_KEY}' entry)")
-    artifact = load_artifact_for(info, artifact_dir, ckpt_path)
-    module = SpoDifyModule(ckpt["hyper_parameters"]["cfg"])
-    module.on_load_checkpoint(ckpt)
-    module.load_state_dict(ckpt["state_dict"])
-    module.to(device).eval()
-    return module, artifact
+    generator = Generator.from_checkpoint(ckpt_path, device)
+    artifact = load_artifact_for(generator.info, artifact_dir, ckpt_path)
+    return generator, artifact
 
 
 def _decode(alpha: np.ndarray, artifact: SpectralArtifact, progress: bool) -> list:
-    from spodify.decode import decode_features
+    from spodify.encoder.decode import decode_features
 
     return decode_features(alpha, artifact, progress=progress)
 
@@ -114,7 +96,7 @@ def _write_meshes(meshes: Sequence, out_dir: Path, stem: str, fmt: str) -> list[
 
 def _gallery(meshes: Sequence, path: Path, titles: Sequence[str], ncols: int) -> Optional[str]:
     try:
-        from spodify.render import render_meshes
+        from spodify.viz.render import render_meshes
 
         render_meshes(list(meshes), path, ncols=ncols, titles=list(titles))
         return path.name
@@ -123,12 +105,8 @@ def _gallery(meshes: Sequence, path: Path, titles: Sequence[str], ncols: int) ->
         return None
 
 
-def _sampler_kwargs(sampler) -> dict[str, Any]:
-    return {k: sampler[k] for k in ("num_steps", "sigma_min", "sigma_max", "rho", "S_churn", "S_min", "S_max", "S_noise") if k in sampler}
-
-
 def generate_samples(
-    module: SpoDifyModule,
+    generator: Generator,
     artifact: SpectralArtifact,
     out_dir: str | Path,
     num_samples: int = 16,
@@ -145,25 +123,25 @@ def generate_samples(
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    kw = _sampler_kwargs(sampler or {})
+    kw = sampler_kwargs(sampler or {})
     g = torch.Generator().manual_seed(int(seed))
-    latents = torch.randn(num_samples, module.d, generator=g)  # on the CPU: the same samples on any device
+    latents = torch.randn(num_samples, generator.d, generator=g)  # on the CPU: the same samples on any device
     chunks = []
-    sync = torch.cuda.synchronize if module.device.type == "cuda" else (lambda: None)
+    sync = torch.cuda.synchronize if generator.device.type == "cuda" else (lambda: None)
     t0 = time.perf_counter()
     starts = range(0, num_samples, batch_size)
     for a in tqdm(starts, desc="sampling", unit="batch", disable=not progress or len(starts) == 1):
         # One batch: show the sampler's per-step bar instead.
-        chunks.append(module.sample_alpha(latents[a : a + batch_size], progress=progress and len(starts) == 1, **kw))
+        chunks.append(generator.sample_alpha(latents[a : a + batch_size], progress=progress and len(starts) == 1, **kw))
     sync()
     t_sample = time.perf_counter() - t0
-    alpha = np.concatenate(chunks) if chunks else np.zeros((0, module.d))
+    alpha = np.concatenate(chunks) if chunks else np.zeros((0, generator.d))
     result: dict[str, Any] = {
         "num_samples": int(num_samples),
         "batch_size": int(batch_size),
         "seed": int(seed),
-        "sampler": kw or dict(module.cfg.sampler),
-        "device": str(module.device),
+        "sampler": kw or dict(generator.sampler),
+        "device": str(generator.device),
         "sampling_seconds": t_sample,
         "sampling_seconds_per_object": t_sample / max(1, num_samples),
     }
@@ -215,10 +193,10 @@ def generate_baseline(cfg) -> Path:
     from spodify.baselines import baseline_alpha
 
     if cfg.run_dir:
-        module, artifact = load_model(find_checkpoint(cfg.run_dir, cfg.get("ckpt", "last")), "cpu", cfg.get("artifact_dir"))
-        d, projected = module.d, module.trains_on_projected
+        generator, artifact = load_model(find_checkpoint(cfg.run_dir, cfg.get("ckpt", "last")), "cpu", cfg.get("artifact_dir"))
+        d, projected = generator.d, generator.trains_on_projected
     else:
-        from spodify.encode import prepare_artifact
+        from spodify.pipeline.prepare import prepare_artifact
 
         art_dir = cfg.get("artifact_dir") or prepare_artifact(cfg.data, cfg.encoder, cfg.paths.cache_dir, progress=cfg.get("progress", True))
         artifact, d, projected = SpectralArtifact.load(art_dir), int(cfg.d), False
@@ -258,7 +236,7 @@ def slerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 
 
 def interpolate(
-    module: SpoDifyModule,
+    generator: Generator,
     artifact: SpectralArtifact,
     keys: Sequence[str | int],
     out_dir: str | Path,
@@ -277,21 +255,16 @@ def interpolate(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (id0, a0), (id1, a1) = (resolve_shape(artifact, k) for k in keys)
-    d = module.d
+    d = generator.d
     ends = np.stack([a0[:d], a1[:d]])
     t = torch.linspace(0, 1, steps, dtype=torch.float64)
     if space == "alpha":
         alpha = (1 - t.numpy())[:, None] * ends[0] + t.numpy()[:, None] * ends[1]
     elif space == "latent":
-        from spodify.diffusion.edm import invert
-
-        kw = _sampler_kwargs(sampler or {})
-        inv_kw = {k: kw[k] for k in ("num_steps", "sigma_min", "sigma_max", "rho") if k in kw}
-        assert module.normalizer is not None
-        y = torch.as_tensor(module.normalizer.normalize(ends), dtype=torch.float32, device=module.device)
-        z = invert(module.denoiser, y, progress=progress, **inv_kw).cpu()
+        kw = sampler_kwargs(sampler or {})
+        z = generator.invert_alpha(ends, progress=progress, **kw)
         zs = slerp(z[0], z[1], t)
-        alpha = module.sample_alpha(zs.float(), progress=progress, **kw)
+        alpha = generator.sample_alpha(zs.float(), progress=progress, **kw)
     else:
         raise ValueError(f"interpolate_space must be 'latent' or 'alpha', got {space!r}")
     meshes = _decode(alpha, artifact, progress)
@@ -321,18 +294,18 @@ def run_generate(cfg) -> Path:
             raise ValueError(f"baseline={cfg.baseline} draws samples: it goes with mode=sample, not mode={mode}")
         return generate_baseline(cfg)
     if mode == "reconstruct":
-        from spodify.reconstruction import run_reconstruct
+        from spodify.pipeline.reconstruct import run_reconstruct
 
         return run_reconstruct(cfg)
     if mode not in ("sample", "interpolate"):
         raise ValueError(f"mode must be sample, interpolate or reconstruct, got {mode!r}")
     ckpt = find_checkpoint(cfg.run_dir, cfg.get("ckpt", "last"))
-    module, artifact = load_model(ckpt, cfg.device, cfg.get("artifact_dir"))
+    generator, artifact = load_model(ckpt, cfg.device, cfg.get("artifact_dir"))
     run_dir = Path(cfg.run_dir) if cfg.run_dir else ckpt.parent.parent
     sampler = dict(cfg.sampler)
     if mode == "sample":
         out_dir = Path(cfg.out_dir) if cfg.out_dir else run_dir / "samples"
-        res = generate_samples(module, artifact, out_dir, cfg.num_samples, cfg.batch_size, cfg.seed, sampler,
+        res = generate_samples(generator, artifact, out_dir, cfg.num_samples, cfg.batch_size, cfg.seed, sampler,
                                cfg.mesh_format, cfg.gallery_max, progress=cfg.get("progress", True))
         print(f"[generate] {res.get('num_valid', '?')}/{res['num_samples']} meshes in {out_dir}")
         print(f"[generate] seconds per object: sampling {res['sampling_seconds_per_object']:.4f} s "
@@ -341,7 +314,7 @@ def run_generate(cfg) -> Path:
         return out_dir
     out_dir = Path(cfg.out_dir) if cfg.out_dir else run_dir / "interpolations"
     keys = list(cfg.interpolate_ids) or ["0", "1"]
-    res = interpolate(module, artifact, keys, out_dir, cfg.interpolate_steps, cfg.get("interpolate_space", "latent"),
+    res = interpolate(generator, artifact, keys, out_dir, cfg.interpolate_steps, cfg.get("interpolate_space", "latent"),
                       sampler, cfg.mesh_format, progress=cfg.get("progress", True), gallery=cfg.gallery_max > 0)
     print(f"[generate] interpolation {res['endpoints'][0]} → {res['endpoints'][1]} ({res['space']}): {out_dir}")
     return out_dir

@@ -71,7 +71,7 @@ def _import_pyvista():
     try:
         import pyvista as pv
     except Exception as e:  # pragma: no cover - depends on the machine
-        raise RuntimeError(f"spodify.render needs pyvista/VTK for headless rendering: {e}") from e
+        raise RuntimeError(f"spodify.viz.render needs pyvista/VTK for headless rendering: {e}") from e
     return pv
 
 

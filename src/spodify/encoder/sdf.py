@@ -14,7 +14,7 @@ rule, see 3. below). Simple and slow: ~56 s and 5 GB at
 barycentrics are NaN; that triangle's distance is then measured here, as a segment.)
 
 ``"fast"`` (the default), in three parts, the first two compiled with numba
-(`spodify.distance_kernels`) and threaded over slabs of the grid:
+(`spodify.encoder.sdf_kernels`) and threaded over slabs of the grid:
 
 1. *Narrow band, exact.* Every voxel within ``band`` voxels (default 2) of a
    triangle gets its exact distance (float64): each triangle visits the voxels of
@@ -53,7 +53,7 @@ barycentrics are NaN; that triangle's distance is then measured here, as a segme
    crossing count along grid lines, computed robustly (Sunday's edge rule with a
    canonical edge orientation makes shared edges and vertices count exactly once).
    Then w_S = n − w_C: the caps' w_C only matters where a bound says |w_C| could
-   reach ½ (else inside ⟺ n ≥ 1), and there (compiled, `distance_kernels.caps_inside`)
+   reach ½ (else inside ⟺ n ≥ 1), and there (compiled, `sdf_kernels.caps_inside`)
    groups of cap triangles enter exactly when near, as dipoles with a rigorous error
    bar when far, and every cap exactly where the bars leave the decision open. For
    a watertight mesh there are no caps and no winding number is ever evaluated.
@@ -349,7 +349,7 @@ def _triangle_groups(fr: "_Frames", sph: np.ndarray, size: int = 32) -> tuple[np
 def _udf_level(fr: "_Frames", tab: np.ndarray, sph: np.ndarray, R: int, band: float, W: int, exact_at: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """(D2 (R³,) float64, T (R³,) int32) on the R-grid: exact band, start from the
     R/2 grid (recursively) above `exact_at` (exact there), closest-triangle sweeps."""
-    from spodify import distance_kernels as K
+    from spodify.encoder import sdf_kernels as K
 
     h = 1.0 / R
     r = max(float(band), 0.5) * h * (1.0 + 1e-6)
@@ -434,7 +434,7 @@ def repair_orientation(V: np.ndarray, ff: np.ndarray) -> tuple[np.ndarray, dict]
     Returns (faces, stats): the same array object when nothing needed reversing;
     stats = {"parts", "reversed_faces", "inconsistent_edges"} (edges left used twice
     in one direction: a non-orientable part)."""
-    from spodify import distance_kernels as K
+    from spodify.encoder import sdf_kernels as K
 
     F, nv = len(ff), len(V)
     if F == 0:
@@ -567,7 +567,7 @@ def _inside_with_caps(n: np.ndarray, caps: np.ndarray, loop: np.ndarray, R: int,
     Σ_groups min(count/2, area / (4π dist²)) does not exclude |w_C| ≥ ½; in those, groups
     of caps far from the block enter as an error bar, and a cell whose decision the bar
     could change is summed over every cap (so the decision is the exact one)."""
-    from spodify import distance_kernels as K
+    from spodify.encoder import sdf_kernels as K
 
     inside = (np.abs(n) >= 1) if absolute else (n >= 1)
     tri, gstart, gsph, garea, gvec = _cap_groups(caps, loop)

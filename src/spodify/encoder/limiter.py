@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-LIMITERS = ("tanh", "clip", "none")
+from spodify.config import LIMITERS  # the choices, defined once
 
 
 def _check(kind: str) -> None:

@@ -16,7 +16,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from spodify.io import atomic_path
-from spodify.spectral_basis import SpectralArtifact, truncation_errors
+from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.basis import truncation_errors
 
 
 def truncation_grid(rank: int) -> list[int]:
@@ -65,7 +66,7 @@ def write_diagnostics(artifact: SpectralArtifact, X, progress: bool = True, linf
     ho = artifact.heldout_features
     ho_norms = None
     if len(ho):
-        from spodify.store import CoefficientStore
+        from spodify.encoder.store import CoefficientStore
 
         store = CoefficientStore(artifact.meta["store"], artifact.meta["row_settings"])
         H = store.matrix(artifact.meta["row_keys"]["heldout"])

@@ -1,4 +1,4 @@
-"""Compiled (numba) kernels of the fast unsigned distance grid; see `spodify.sdf`.
+"""Compiled (numba) kernels of the fast unsigned distance grid; see `spodify.encoder.sdf`.
 
 Arrays are flat C-order grids of R³ cells, cell centres x_i = (i + ½)/R − ½:
 `D2` float64 squared distances (inf where unknown), `T` int32 closest-triangle ids

@@ -8,7 +8,7 @@ row, each running the local path's `_encode_task` (which writes its row into the
 `CoefficientStore` atomically: the store is the only channel of results, so a task
 that runs twice — a worker lost after writing — writes the same file again and a
 killed writer never leaves a row that reads as valid). The spectral basis runs the
-block functions of `spodify.spectral_basis` (`gram_block`, `factor_gram`,
+block functions of `spodify.encoder.basis` (`gram_block`, `factor_gram`,
 `basis_block`) as tasks over column blocks of the store rows: the Gram matrix is a
 tree sum of the blocks' X_b X_bᵀ, factored on the client, and every block task
 writes its rows of V into one memory-mapped basis file.
@@ -28,8 +28,9 @@ from typing import Callable, Iterator, Optional, Sequence
 import numpy as np
 from tqdm.auto import tqdm
 
+from spodify.config import cfg_value
 from spodify.data.procedural import ProceduralError
-from spodify.spectral_basis import (
+from spodify.encoder.basis import (
     SpectralBasis,
     basis_block,
     basis_projector,
@@ -39,7 +40,7 @@ from spodify.spectral_basis import (
     gram_block,
     open_basis_memmap,
 )
-from spodify.store import CoefficientStore
+from spodify.encoder.store import CoefficientStore
 
 log = logging.getLogger(__name__)
 
@@ -94,11 +95,11 @@ class LazyClient:
     and artifact are all cached never starts a cluster). `get()` is None for backend=local."""
 
     def __init__(self, encoder_cfg) -> None:
-        backend = _get(encoder_cfg, "backend", "local")
+        backend = cfg_value(encoder_cfg, "backend", "local")
         self.backend = str(getattr(backend, "value", backend))  # EncoderBackend or a plain string
         if self.backend not in BACKENDS:
             raise ValueError(f"encoder.backend={self.backend!r}: choose one of {', '.join(BACKENDS)}")
-        self.scheduler, self.workers = _get(encoder_cfg, "scheduler", None), _get(encoder_cfg, "workers", 2)
+        self.scheduler, self.workers = cfg_value(encoder_cfg, "scheduler", None), cfg_value(encoder_cfg, "workers", 2)
         self._cm = None
         self._client = None
 
@@ -125,10 +126,6 @@ def encoder_client(encoder_cfg) -> Iterator[LazyClient]:
         yield lazy
     finally:
         lazy.close()
-
-
-def _get(cfg, key: str, default):
-    return cfg.get(key, default) if isinstance(cfg, dict) else getattr(cfg, key, default)
 
 
 # --------------------------------------------------------------------------- encoding
@@ -276,7 +273,7 @@ def fit_spectral_basis_dask(
 
 
 def _project_task(store_root: str, settings: dict, keys: Sequence[str], basis_path: str) -> np.ndarray:
-    from spodify.spectral_basis import project
+    from spodify.encoder.basis import project
 
     rows = CoefficientStore(store_root, settings).matrix(list(keys)).rows(0, len(keys))
     return project(rows, np.load(basis_path, mmap_mode="r"))

@@ -42,7 +42,7 @@ import numpy as np
 import trimesh
 
 from spodify.io import atomic_path
-from spodify.spectral_basis import SpectralArtifact
+from spodify.encoder.artifact import SpectralArtifact
 
 log = logging.getLogger(__name__)
 
@@ -138,7 +138,7 @@ def basis_meshes(
     font has no σ). Lobe meshes lie in the normalised cube (with its corner markers);
     None where a level is not crossed.
     """
-    from spodify.decode import coefficients_to_field, decode_coefficients, decode_features, field_to_mesh
+    from spodify.encoder.decode import coefficients_to_field, decode_coefficients, decode_features, field_to_mesh
 
     if modes not in ("extremes", "mean"):
         raise ValueError(f"modes must be 'extremes' or 'mean', got {modes!r}")
@@ -171,8 +171,8 @@ def basis_meshes(
 
 
 def write_basis_picture(artifact: SpectralArtifact, path: str | Path, columns: Sequence[int] | None = None, image_size: int = 224) -> Path:
-    """basis.png: `basis_meshes` rendered with `spodify.render.render_meshes`."""
-    from spodify.render import render_meshes
+    """basis.png: `basis_meshes` rendered with `spodify.viz.render.render_meshes`."""
+    from spodify.viz.render import render_meshes
 
     meshes, titles, ncols = basis_meshes(artifact, columns)
     render_meshes(meshes, path, ncols=ncols, titles=titles, image_size=image_size)

@@ -24,11 +24,13 @@ from tqdm.auto import tqdm
 
 from spodify.data.meshio import MeshError, save_mesh
 from spodify.data.sources import ShapeSource, folder_sources, list_sources
-from spodify.decode import SpectralDecoder
-from spodify.encode import encode_mesh, prepare_artifact
-from spodify.normalize import normalization_transform
-from spodify.sdf import winding_number
-from spodify.spectral_basis import SpectralArtifact, project
+from spodify.encoder.decode import SpectralDecoder
+from spodify.encoder.encode import encode_mesh
+from spodify.pipeline.prepare import prepare_artifact
+from spodify.encoder.normalize import normalization_transform
+from spodify.encoder.sdf import winding_number
+from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.basis import project
 from spodify.io import atomic_write_json
 
 log = logging.getLogger(__name__)

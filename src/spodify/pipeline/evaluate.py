@@ -168,7 +168,7 @@ def evaluate_sets(
 
 def _novelty_pairs(samples, train, s_keep, nov, path: Path, k: int = 4) -> None:
     """The k most and k least novel samples beside their nearest training shape."""
-    from spodify.render import render_pairs
+    from spodify.viz.render import render_pairs
 
     d = nov["distances"]
     order = np.argsort(d)
@@ -304,10 +304,10 @@ def _source_meshes(artifact_meta: dict, ids: Sequence[str], desc: str) -> list[t
 
 def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
     """run_dir=<training run>: sample (or reuse samples), score against shapes the model never fitted."""
-    from spodify.generation import find_checkpoint, generate_samples, load_model
+    from spodify.pipeline.generate import find_checkpoint, generate_samples, load_model
 
     run_dir = Path(cfg.run_dir)
-    module, artifact = load_model(find_checkpoint(run_dir), cfg.device)
+    generator, artifact = load_model(find_checkpoint(run_dir), cfg.device)
     held_out = artifact.reference_ids  # never the unselected (projected) shapes: a model may train on those
     ref_ids = held_out[: cfg.max_references] if cfg.max_references else held_out
     if not ref_ids:
@@ -317,14 +317,14 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
     gen_path = sample_dir / "generation.json"
     gen = json.loads(gen_path.read_text()) if gen_path.exists() else {}
     if cfg.regenerate or gen.get("num_samples", 0) < n or "meshes" not in gen:
-        gen = generate_samples(module, artifact, sample_dir, num_samples=n, seed=cfg.seed, sampler=dict(module.cfg.sampler), progress=cfg.progress)
+        gen = generate_samples(generator, artifact, sample_dir, num_samples=n, seed=cfg.seed, sampler=dict(generator.sampler), progress=cfg.progress)
     files = gen["meshes"][:n]
     samples = [trimesh.load(sample_dir / f, force="mesh", process=False) if f else None for f in files]
     refs = _source_meshes(artifact.meta, ref_ids, "references")
-    train_alpha, train_ids = artifact.training_rows(module.d, include_projected=module.trains_on_projected)
+    train_alpha, train_ids = artifact.training_rows(generator.d, include_projected=generator.trains_on_projected)
     n_train = len(train_ids) if cfg.novelty_train is None else int(cfg.novelty_train)
     train = _source_meshes(artifact.meta, train_ids[:n_train], "training shapes") if n_train > 0 else None
-    extra = {"run_dir": str(run_dir), "d": module.d, "artifact": str(artifact.root), **efficiency_row(run_dir, artifact.meta, module.d)}
+    extra = {"run_dir": str(run_dir), "d": generator.d, "artifact": str(artifact.root), **efficiency_row(run_dir, artifact.meta, generator.d)}
     out = Path(cfg.out_dir or run_dir / "eval")
     result = evaluate_sets(samples, refs, out, train, cfg, {"generator": "model", **extra})
     if cfg.baselines:
@@ -343,7 +343,7 @@ def evaluate_baselines(artifact, train_alpha: np.ndarray, refs, train, n: int, o
     """The oracle and the Gaussian-α baseline (spodify.baselines), n shapes each, decoded through the
     run's basis and scored against the same references; each writes <out>/baselines/<name>/."""
     from spodify.baselines import BASELINES, baseline_alpha
-    from spodify.decode import decode_features
+    from spodify.encoder.decode import decode_features
 
     rows = {}
     for kind in BASELINES:

@@ -14,9 +14,9 @@ import trimesh
 from skimage.measure import marching_cubes
 from tqdm.auto import tqdm
 
-from spodify.limiter import surface_level
-from spodify.spectral_basis import SpectralArtifact
-from spodify.wavelet import idwt_lowpass, idwt_lowpass_torch
+from spodify.encoder.limiter import surface_level
+from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.wavelet import idwt_lowpass, idwt_lowpass_torch
 
 
 def field_to_mesh(field: np.ndarray, level: float) -> trimesh.Trimesh | None:

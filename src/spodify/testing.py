@@ -1,6 +1,7 @@
-"""Synthetic spectral artifacts for tests and benchmarks (no meshes, no encoder).
+"""Fixtures for tests and benchmarks: synthetic spectral artifacts, and CGAL's real meshes.
 
-`make_synthetic_artifact` writes a complete artifact directory that
+`cgal_tarball(cache)` finds or fetches CGAL's data set (Debian's libcgal-demo, with
+`apt-get download`, no install). `make_synthetic_artifact` writes a complete artifact directory that
 `SpectralArtifact.load` accepts:
 
 - basis="svd": a genuine low-rank coefficient matrix X (n × m) is factorised with
@@ -8,7 +9,7 @@
   encoder does. Small m only (X is held in memory).
 - basis="shapes": n random boxes-and-ellipsoid "tables" on an R³ grid go through the
   real encoder numerics (limiter → one-level DWT low-pass → SVD), so the artifact
-  decodes to meshes with `spodify.decode.decode_features` (coeff_shape follows from R).
+  decodes to meshes with `spodify.encoder.decode.decode_features` (coeff_shape follows from R).
 - basis="random": α with a decaying spectrum and a random orthonormal V (m × r) without
   any X, for timing at the paper's sizes (m = 130³). For m·r ≤ 2²⁶ V is the Q of a
   random Gaussian matrix; above that the columns have disjoint random supports with
@@ -18,11 +19,17 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from spodify.spectral_basis import SpectralArtifact, SpectralBasis, fit_spectral_basis, project, save_artifact
+from spodify.encoder.artifact import SpectralArtifact, save_artifact
+from spodify.encoder.basis import SpectralBasis, fit_spectral_basis, project
+
 
 
 def _orthonormal(m: int, r: int, rng: np.random.Generator, out: np.ndarray) -> None:
@@ -107,8 +114,8 @@ def make_synthetic_artifact(
 
 
 def _shapes_artifact(root: Path, n_fit: int, n_heldout: int, R: int, rank: int | None, seed: int, limiter: str) -> SpectralArtifact:
-    from spodify.limiter import apply_limiter
-    from spodify.wavelet import dwt_lowpass, lowpass_shape
+    from spodify.encoder.limiter import apply_limiter
+    from spodify.encoder.wavelet import dwt_lowpass, lowpass_shape
 
     rng = np.random.default_rng(seed)
     settings = {"resolution": R, "pad": 0.05, "limiter": limiter, "tanh_scale": 1.0, "clip_value": 0.1,
@@ -126,3 +133,39 @@ def _shapes_artifact(root: Path, n_fit: int, n_heldout: int, R: int, rank: int |
 
 
 __all__ = ["make_synthetic_artifact"]
+
+
+CGAL_TARBALL = "usr/share/doc/libcgal-dev/data.tar.gz"
+
+
+def cgal_cache_dir(repo_root: str | Path) -> Path:
+    """Where tests and benchmarks keep CGAL's data: $SPODIFY_TEST_CACHE or <repo>/.cache/test-data, then cgal/."""
+    return Path(os.environ.get("SPODIFY_TEST_CACHE", Path(repo_root) / ".cache" / "test-data")) / "cgal"
+
+
+def cgal_tarball(cache: str | Path) -> Path | None:
+    """CGAL's data.tar.gz: installed, cached under `cache`, or fetched with `apt-get download` (no root install)."""
+    cache = Path(cache)
+    system = Path("/") / CGAL_TARBALL
+    if system.exists():
+        return system
+    cached = cache / "pkg" / CGAL_TARBALL
+    if cached.exists():
+        return cached
+    if shutil.which("apt-get") is None or shutil.which("dpkg-deb") is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            subprocess.run(["apt-get", "download", "libcgal-demo"], cwd=tmp, check=True, capture_output=True, timeout=300)
+        except (subprocess.SubprocessError, OSError):
+            try:  # package lists may be missing on a fresh machine
+                subprocess.run(["apt-get", "update", "-qq"], check=True, capture_output=True, timeout=300)
+                subprocess.run(["apt-get", "download", "libcgal-demo"], cwd=tmp, check=True, capture_output=True, timeout=300)
+            except (subprocess.SubprocessError, OSError):
+                return None
+        debs = list(Path(tmp).glob("libcgal-demo*.deb"))
+        if not debs:
+            return None
+        (cache / "pkg").mkdir(parents=True, exist_ok=True)
+        subprocess.run(["dpkg-deb", "-x", str(debs[0]), str(cache / "pkg")], check=True)
+    return cached if cached.exists() else None

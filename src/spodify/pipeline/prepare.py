@@ -1,14 +1,14 @@
-"""The learning-free encoder: meshes → coefficient store → spectral artifact.
+"""The encoder over a data set: sources → coefficient store → (selection) → SVD → spectral artifact.
 
-    mesh ─► normalise ─► SDF (R³) ─► limiter g ─► DWT low-pass (c³) ─► store row
+    sources ─► encode_mesh each (spodify.encoder.encode; parallel processes or Dask tasks) ─► store rows
     store rows of the fit shapes ─► SVD ─► artifact (α = UΣ, σ, V); held-out shapes ─► α = C V
+    then diagnostics, pictures (spodify.viz) and report.json beside the artifact
 
 Entry points:
-  encode_mesh(mesh, settings)                     one mesh → (m,) coefficients
-  encode_sources(sources, store, settings, ...)   many meshes → store rows (parallel, resumable;
-                                                  processes here or tasks on Dask, see spodify.distributed)
+  encode_sources(sources, store, ...)             many meshes → store rows (parallel, resumable;
+                                                  processes here or tasks on Dask, see spodify.pipeline.dask_backend)
   prepare_artifact(data_cfg, encoder_cfg, cache)  the whole thing, cached by content
-  project_meshes(meshes, artifact, d)             α of new meshes in an existing basis
+  check_d_fits(d, data_cfg, encoder_cfg)          fail before encoding when d cannot fit the basis
 """
 
 from __future__ import annotations
@@ -20,65 +20,29 @@ import os
 import platform
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 import trimesh
 from tqdm.auto import tqdm
 
+from spodify.config import as_dict, cfg_value
 from spodify.data.meshio import MeshError
 from spodify.data.procedural import ProceduralError
 from spodify.data.sources import ShapeSource, list_sources
-from spodify.limiter import apply_limiter
-from spodify.normalize import NormalizationTransform, normalization_transform
-from spodify.sdf import sdf_grid
-from spodify.spectral_basis import (
-    SpectralArtifact,
-    artifact_is_complete,
-    column_blocks,
-    fit_spectral_basis,
-    project,
-    save_artifact,
-)
-from spodify.io import atomic_write_json
-from spodify.store import CoefficientStore, settings_hash
-from spodify.wavelet import dwt_lowpass, lowpass_shape
+from spodify.encoder.artifact import SpectralArtifact, artifact_is_complete, save_artifact
+from spodify.encoder.basis import column_blocks, fit_spectral_basis, project
+from spodify.encoder.encode import encode_mesh, store_for
+from spodify.encoder.store import CoefficientStore
+from spodify.encoder.wavelet import lowpass_shape
+from spodify.io import atomic_write_json, read_json
 
 log = logging.getLogger(__name__)
 
-# Bump when the encoder's numerics change: old store rows are then never reused.
-ENCODER_VERSION = 4  # 2: no NaN rows from sliver triangles; 3: compiled SDF far field (numba), numpy DWT;
-# 4: sign rule "repaired" (parts oriented outward: flipped/inside-out parts count as inside)
-ROW_SETTINGS = ("resolution", "pad", "limiter", "tanh_scale", "clip_value", "wavelet", "wavelet_mode")
-
-
-def encoder_settings(encoder_cfg) -> dict:
-    """The settings that determine a store row (everything but workers/backend/max_rank)."""
-    s = {k: encoder_cfg[k] if isinstance(encoder_cfg, dict) else getattr(encoder_cfg, k) for k in ROW_SETTINGS}
-    s["version"] = ENCODER_VERSION
-    return s
-
-
-def limited_field(mesh: trimesh.Trimesh, settings: dict) -> tuple[np.ndarray, NormalizationTransform]:
-    """g(SDF) on the R³ grid of the normalised mesh, float32 (R, R, R), and the transform."""
-    transform = normalization_transform(mesh.vertices, settings["pad"])
-    sdf = sdf_grid(transform.apply(mesh.vertices), mesh.faces, settings["resolution"])
-    if not (sdf < 0).any():
-        raise MeshError("", f"no interior at resolution {settings['resolution']} (an open sheet, or thinner than a voxel)")
-    return apply_limiter(sdf, settings["limiter"], settings["tanh_scale"], settings["clip_value"]), transform
-
-
-def encode_mesh(mesh: trimesh.Trimesh, settings: dict) -> tuple[np.ndarray, NormalizationTransform]:
-    """One mesh → flattened low-pass coefficients (m,) float32, and its normalisation."""
-    field_, transform = limited_field(mesh, settings)
-    coeffs = dwt_lowpass(field_, settings["wavelet"], settings["wavelet_mode"])
-    if not np.all(np.isfinite(coeffs)):  # never let one NaN poison every α of the artifact
-        raise MeshError("", f"{int((~np.isfinite(field_)).sum())} SDF samples are not finite")
-    return coeffs.reshape(-1).astype(np.float32), transform
 
 
 def _encode_task(source: ShapeSource, store_root: str, settings: dict) -> tuple[str, str, str | None, float]:
@@ -136,7 +100,7 @@ def encode_sources(
 
     Resumable: rows already in the store (same settings, same content) are reused.
     Known failures are reported again without recomputation unless retry_failures.
-    With a `dask.distributed.Client` (or a `spodify.distributed.LazyClient`, started
+    With a `dask.distributed.Client` (or a `spodify.pipeline.dask_backend.LazyClient`, started
     only if some row is missing), each missing row is one task on its cluster (the
     store must then be on a filesystem the workers share); otherwise `workers` local
     processes (0: this process).
@@ -170,7 +134,7 @@ def encode_sources(
     if client is not None and todo and hasattr(client, "get") and not hasattr(client, "submit"):
         client = client.get()  # a LazyClient: start the cluster now that there is work
     if client is not None and todo:
-        from spodify.distributed import encode_on_dask
+        from spodify.pipeline.dask_backend import encode_on_dask
 
         encode_on_dask(client, todo, store, _encode_task, handle)
     elif workers and workers > 0 and len(todo) > 1:
@@ -235,10 +199,77 @@ def select_fit_ids(candidates: list[str], data_cfg, store: CoefficientStore, key
         pick = set(np.random.default_rng(data_cfg.seed + 1).choice(len(candidates), size=n, replace=False).tolist())
         return [c for i, c in enumerate(candidates) if i in pick]
     if mode == "cluster":
-        from spodify.selection import select_representatives
-
-        return select_representatives(candidates, data_cfg, store, keys, art_dir)
+        return cluster_fit_ids(candidates, data_cfg, store, keys, art_dir)
     raise ValueError(f"unknown data.select {mode!r}; choose all, random or cluster")
+
+
+def cluster_fit_ids(
+    candidates: list[str],
+    data_cfg,
+    store: CoefficientStore,
+    keys: dict[str, str],
+    art_dir: Path | None = None,
+    *,
+    n_points: int | None = None,
+    n_eigenpairs: int | None = None,
+    epsilon: float | str | None = None,
+    cache_dir: str | Path | None = None,
+    device=None,
+    progress: bool = True,
+) -> list[str]:
+    """The `data.select=cluster` fit set: `data.select_n` representatives (`spodify.selection`), in candidates' order.
+
+    Meshes are loaded from `list_sources(data_cfg)` (only for clouds not yet cached); clouds
+    and the Chamfer matrix are cached under `cache_dir` (default `<store.root>/selection`).
+    Optional config keys `data.select_points` (P), `data.select_eigenpairs` (k) and
+    `data.select_bandwidth` (a number, "knn" or "median") are read when present; the keyword
+    arguments win. With `art_dir`, writes `selection.json` and `diffusion_map.png` there, and
+    returns the ids of an existing `selection.json` whose inputs match without recomputing.
+    """
+    from spodify import selection
+
+    n, seed = int(data_cfg.select_n), int(data_cfg.seed)
+    n_points = int(n_points or cfg_value(data_cfg, "select_points", selection.DEFAULT_POINTS))
+    n_eigenpairs = int(n_eigenpairs or cfg_value(data_cfg, "select_eigenpairs", selection.DEFAULT_EIGENPAIRS))
+    epsilon = epsilon if epsilon is not None else cfg_value(data_cfg, "select_bandwidth", "knn")
+    if not 1 <= n <= len(candidates):
+        raise ValueError(f"data.select=cluster needs 1 <= data.select_n <= {len(candidates)} (got {n})")
+    cand_keys = [keys[c] for c in candidates]
+    _, digest = selection.selection_inputs(cand_keys, n, seed, n_points, n_eigenpairs, epsilon)
+    sel_path = Path(art_dir) / "selection.json" if art_dir is not None else None
+    if sel_path is not None:
+        prev = read_json(sel_path, default={})
+        if prev.get("inputs_digest") == digest and prev.get("candidates") == list(candidates):
+            log.info("selection: reusing %s", sel_path)
+            return list(prev["ids"])
+    if n == len(candidates):
+        if sel_path is not None:
+            atomic_write_json(sel_path, {"ids": list(candidates), "candidates": list(candidates), "inputs_digest": digest,
+                                         "note": "select_n equals the number of candidates: all selected"})
+        return list(candidates)
+
+    by_id: dict | None = None
+
+    def load(i: int):
+        nonlocal by_id
+        if by_id is None:
+            by_id = {s.id: s for s in list_sources(data_cfg)}
+        return by_id[candidates[i]].load()
+
+    root = Path(cache_dir) if cache_dir is not None else Path(store.root) / "selection"
+    sel = selection.select_representatives(candidates, cand_keys, load, n, seed, n_points, n_eigenpairs, epsilon,
+                                           cache_dir=root, device=device, progress=progress)
+    if sel_path is not None:
+        atomic_write_json(sel_path, sel.to_json())
+        from spodify.viz.pictures import plot_diffusion_map
+
+        dmap = sel.result.dmap
+        try:
+            plot_diffusion_map(dmap.coordinates, sel.result.labels, sel.result.representatives, Path(art_dir) / "diffusion_map.png",
+                               eigenvalues=dmap.eigenvalues)
+        except Exception as exc:  # a picture never stops an artifact
+            log.warning("selection: diffusion_map.png not written: %s", exc)
+    return sel.ids
 
 
 def fit_rank_bound(data_cfg, encoder_cfg) -> int:
@@ -296,11 +327,6 @@ def _library_versions() -> dict:
     }
 
 
-def store_for(encoder_cfg, cache_dir: str | Path) -> CoefficientStore:
-    settings = encoder_settings(encoder_cfg)
-    return CoefficientStore(Path(cache_dir) / "stores" / settings_hash(settings)[:16], settings)
-
-
 def prepare_artifact(data_cfg, encoder_cfg, cache_dir: str | Path, progress: bool = True) -> Path:
     """Build (or reuse) the spectral artifact for a data and encoder config; returns its directory.
 
@@ -309,7 +335,7 @@ def prepare_artifact(data_cfg, encoder_cfg, cache_dir: str | Path, progress: boo
     rank min(n, max_rank) → project the rest → write artifact + diagnostics.
     The directory name hashes every input, so a changed setting never reuses it.
     """
-    from spodify.distributed import encoder_client
+    from spodify.pipeline.dask_backend import encoder_client
 
     with encoder_client(encoder_cfg) as lazy:  # starts a Dask client only if there is work (backend=dask)
         return _prepare_artifact(data_cfg, encoder_cfg, Path(cache_dir).resolve(), progress, lazy)
@@ -345,7 +371,7 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
     t0 = time.perf_counter()
     client = lazy.get()
     if client is not None:
-        from spodify.distributed import fit_spectral_basis_dask
+        from spodify.pipeline.dask_backend import fit_spectral_basis_dask
 
         basis = fit_spectral_basis_dask(
             client, store, X.keys, max_rank=encoder_cfg.max_rank, basis_out=art_dir / "basis.npy", progress=progress
@@ -358,7 +384,7 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
     if projected_ids:  # in blocks of rows: 50k ShapeNet rows at R = 256 are 440 GB
         H = store.matrix([report.keys[i] for i in projected_ids])
         if client is not None:
-            from spodify.distributed import project_dask
+            from spodify.pipeline.dask_backend import project_dask
 
             heldout_alpha = project_dask(client, store, H.keys, art_dir / "basis.npy", progress=progress)
         else:
@@ -367,8 +393,8 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
         heldout_alpha = np.zeros((0, basis.singular_values.shape[0]))
 
     meta = {
-        "data": {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in _as_dict(data_cfg).items()},
-        "encoder": _as_dict(encoder_cfg),
+        "data": {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in as_dict(data_cfg).items()},
+        "encoder": as_dict(encoder_cfg),
         "row_settings": settings,
         "coeff_shape": list(lowpass_shape(settings["resolution"], settings["wavelet"], settings["wavelet_mode"])),
         "resolution": settings["resolution"],
@@ -387,32 +413,12 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
         "versions": _library_versions(),
     }
     artifact = save_artifact(art_dir, basis, fit_ids, meta, heldout_alpha, projected_ids)
-    from spodify.diagnostics import write_diagnostics
+    from spodify.viz.diagnostics import write_diagnostics
 
     write_diagnostics(artifact, X, progress=progress)
     if getattr(encoder_cfg, "pictures", True):
-        from spodify.pictures import write_artifact_pictures
+        from spodify.viz.pictures import write_artifact_pictures
 
         write_artifact_pictures(artifact)  # basis.png, alpha_pca.png, alpha_tsne.png; never raises
     atomic_write_json(art_dir / "report.json", {"failures": report.failures, "computed": report.computed, "reused": report.reused})
     return art_dir
-
-
-def _as_dict(cfg) -> dict:
-    if isinstance(cfg, dict):
-        return dict(cfg)
-    try:
-        from omegaconf import OmegaConf
-
-        if OmegaConf.is_config(cfg):
-            return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)  # type: ignore[return-value]
-    except ImportError:
-        pass
-    return asdict(cfg)
-
-
-def project_meshes(meshes: Iterable[trimesh.Trimesh], artifact: SpectralArtifact, d: int | None = None) -> np.ndarray:
-    """Spectral features α = C V_d (k × d) of meshes not necessarily in the basis."""
-    settings = artifact.meta["row_settings"]
-    rows = [encode_mesh(m, settings)[0] for m in meshes]
-    return project(np.stack(rows), artifact.basis(d))

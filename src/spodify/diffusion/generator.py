@@ -1,0 +1,151 @@
+"""A trained sampler: the EMA network, the α normaliser and σ_data — torch only, no Lightning.
+
+    gen = Generator.from_checkpoint("outputs/train/<run>/checkpoints/last.ckpt")
+    alpha = gen.sample_alpha(torch.randn(16, gen.d))        # (16, d) denormalised α, float64 numpy
+
+The LightningModule (`spodify.training.module.SpoDifyModule`) samples through the same
+object (`SpoDifyModule.generator()`), so training previews and generate.py share one
+code path. A checkpoint's "spodify" entry (CHECKPOINT_KEY) carries what sampling needs
+besides the weights: α_min, α_max, σ_data, d, the artifact's path and content hash and
+the run's full config (whose `model` node names the network by `_target_`).
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from spodify.diffusion.edm import EDMPrecond
+from spodify.diffusion.normalize import AlphaNormalizer
+from spodify.diffusion.sampling import invert, sample
+
+CHECKPOINT_KEY = "spodify"
+SAMPLER_KEYS = ("num_steps", "sigma_min", "sigma_max", "rho", "S_churn", "S_min", "S_max", "S_noise")
+
+
+def resolve_device(device: str | torch.device | None = "auto") -> torch.device:
+    """"auto" (or None): CUDA when available, else the CPU; otherwise torch.device(device)."""
+    if device is None or (isinstance(device, str) and device == "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def build_network(model_cfg: dict, d: int) -> nn.Module:
+    """The raw network F named by a model config's `_target_`, built with `d` and the other keys.
+
+    The same as `hydra.utils.instantiate(model_cfg, d=d)` for a flat config, without Hydra.
+    """
+    kwargs = {k: v for k, v in dict(model_cfg).items() if k != "_target_"}
+    module_name, _, cls_name = str(model_cfg["_target_"]).rpartition(".")
+    return getattr(importlib.import_module(module_name), cls_name)(d=int(d), **kwargs)
+
+
+def sampler_kwargs(sampler: Any) -> dict[str, Any]:
+    """The sampler settings `sample` takes, from a sampler config node or dict."""
+    return {k: sampler[k] for k in SAMPLER_KEYS if k in sampler}
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """A Lightning checkpoint read with torch only (plain data, no pickled objects)."""
+    from spodify.config import EncoderBackend  # the one enum a run's config carries (encoder.backend)
+
+    with torch.serialization.safe_globals([EncoderBackend]):
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    if ckpt.get(CHECKPOINT_KEY) is None:
+        raise ValueError(f"{path} is not a SpoDify checkpoint (no '{CHECKPOINT_KEY}' entry)")
+    return ckpt
+
+
+def check_artifact_hash(info: dict, artifact_dir: str | Path, artifact_hash: str, ckpt_path: str | Path | None = None) -> None:
+    """Raise ValueError if a checkpoint's artifact is not the one at hand (different content hash)."""
+    if info.get("artifact_hash") != artifact_hash:
+        where = f"checkpoint {ckpt_path}" if ckpt_path else "the checkpoint"
+        raise ValueError(
+            f"{where} was trained on the spectral artifact {info.get('artifact_dir')} "
+            f"(content hash {info.get('artifact_hash')}), but the artifact now in use is {artifact_dir} "
+            f"(content hash {artifact_hash}). Its α statistics and basis would not match: use the original "
+            f"artifact (pass its directory) or train a new run."
+        )
+
+
+class Generator:
+    """Samples α with a preconditioned network D(x; σ) and denormalises them.
+
+    net: the EDMPrecond to sample from (the EMA network of a run); normalizer: α ↔ α̂;
+    sampler: default sampler settings (a run's `sampler` config), overridable per call;
+    info: the checkpoint facts (artifact path and hash, σ_data, d, config).
+    """
+
+    def __init__(self, net: EDMPrecond, normalizer: AlphaNormalizer, sampler: Optional[dict] = None, info: Optional[dict] = None) -> None:
+        self.net = net
+        self.normalizer = normalizer
+        self.sampler = sampler_kwargs(sampler or {})
+        self.info = dict(info or {})
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "auto") -> "Generator":
+        """The EMA network (or the trained one, for a run without EMA) of a SpoDify checkpoint."""
+        ckpt = load_checkpoint(path)
+        info = ckpt[CHECKPOINT_KEY]
+        cfg = info.get("config") or ckpt["hyper_parameters"]["cfg"]
+        net = EDMPrecond(build_network(cfg["model"], int(cfg["d"])), sigma_data=float(info["sigma_data"]))
+        state = ckpt["state_dict"]
+        prefix = "net_ema." if any(k.startswith("net_ema.") for k in state) else "net."
+        net.load_state_dict({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
+        normalizer = AlphaNormalizer(np.asarray(info["alpha_min"], dtype=np.float64), np.asarray(info["alpha_max"], dtype=np.float64))
+        gen = cls(net, normalizer, cfg.get("sampler"), dict(info, checkpoint=str(path)))
+        return gen.to(resolve_device(device))
+
+    def to(self, device: str | torch.device) -> "Generator":
+        self.net.to(device).eval()
+        return self
+
+    @property
+    def d(self) -> int:
+        return int(self.normalizer.alpha_min.shape[0])
+
+    @property
+    def device(self) -> torch.device:
+        return self.net.sigma_data.device
+
+    @property
+    def sigma_data(self) -> float:
+        return float(self.net.sigma_data)
+
+    @property
+    def config(self) -> dict:
+        """The run's training config (empty for a generator built by hand)."""
+        return self.info.get("config") or {}
+
+    @property
+    def trains_on_projected(self) -> bool:
+        """train_rows=all: the run also trained on the unselected shapes projected onto the basis."""
+        return str(self.config.get("train_rows", "fit")) == "all"
+
+    @torch.no_grad()
+    def sample_alpha(self, latents: Tensor, progress: bool = False, **sampler_overrides: Any) -> np.ndarray:
+        """Latents (B, d) standard normal → denormalised α (B, d) float64 numpy."""
+        kw = dict(self.sampler, **sampler_overrides)
+        was_training = self.net.training
+        self.net.eval()
+        try:
+            x = sample(self.net, latents.to(self.device), progress=progress, **kw)
+        finally:
+            self.net.train(was_training)
+        return self.normalizer.denormalize(x.cpu().numpy())
+
+    @torch.no_grad()
+    def invert_alpha(self, alpha: np.ndarray, progress: bool = False, **sampler_overrides: Any) -> Tensor:
+        """α (B, d) → latents (B, d) float64 on the CPU, by running the ODE upwards (`invert`)."""
+        kw = dict(self.sampler, **sampler_overrides)
+        kw = {k: kw[k] for k in ("num_steps", "sigma_min", "sigma_max", "rho") if k in kw}
+        y = torch.as_tensor(self.normalizer.normalize(alpha), dtype=torch.float32, device=self.device)
+        return invert(self.net, y, progress=progress, **kw).cpu()
+
+
+__all__ = ["Generator", "CHECKPOINT_KEY", "build_network", "check_artifact_hash", "load_checkpoint", "resolve_device", "sampler_kwargs"]

@@ -1,0 +1,69 @@
+"""One mesh through the encoder: normalise → SDF (R³) → limiter g → DWT low-pass (c³) → store row.
+
+  encoder_settings(encoder_cfg)      the settings that determine a row (and its store)
+  encode_mesh(mesh, settings)        one mesh → (m,) coefficients and its normalisation
+  store_for(encoder_cfg, cache_dir)  the coefficient store of those settings
+  project_meshes(meshes, artifact)   α = C V_d of meshes not necessarily in the basis
+
+Many meshes in parallel, the SVD and the artifact: `spodify.pipeline.prepare`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+import trimesh
+
+from spodify.config import cfg_value
+from spodify.data.meshio import MeshError
+from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.basis import project
+from spodify.encoder.limiter import apply_limiter
+from spodify.encoder.normalize import NormalizationTransform, normalization_transform
+from spodify.encoder.sdf import sdf_grid
+from spodify.encoder.store import CoefficientStore, settings_hash
+from spodify.encoder.wavelet import dwt_lowpass
+
+# Bump when the encoder's numerics change: old store rows are then never reused.
+ENCODER_VERSION = 4  # 2: no NaN rows from sliver triangles; 3: compiled SDF far field (numba), numpy DWT;
+# 4: sign rule "repaired" (parts oriented outward: flipped/inside-out parts count as inside)
+ROW_SETTINGS = ("resolution", "pad", "limiter", "tanh_scale", "clip_value", "wavelet", "wavelet_mode")
+
+
+def encoder_settings(encoder_cfg) -> dict:
+    """The settings that determine a store row (everything but workers/backend/max_rank)."""
+    s = {k: cfg_value(encoder_cfg, k) for k in ROW_SETTINGS}
+    s["version"] = ENCODER_VERSION
+    return s
+
+
+def limited_field(mesh: trimesh.Trimesh, settings: dict) -> tuple[np.ndarray, NormalizationTransform]:
+    """g(SDF) on the R³ grid of the normalised mesh, float32 (R, R, R), and the transform."""
+    transform = normalization_transform(mesh.vertices, settings["pad"])
+    sdf = sdf_grid(transform.apply(mesh.vertices), mesh.faces, settings["resolution"])
+    if not (sdf < 0).any():
+        raise MeshError("", f"no interior at resolution {settings['resolution']} (an open sheet, or thinner than a voxel)")
+    return apply_limiter(sdf, settings["limiter"], settings["tanh_scale"], settings["clip_value"]), transform
+
+
+def encode_mesh(mesh: trimesh.Trimesh, settings: dict) -> tuple[np.ndarray, NormalizationTransform]:
+    """One mesh → flattened low-pass coefficients (m,) float32, and its normalisation."""
+    field_, transform = limited_field(mesh, settings)
+    coeffs = dwt_lowpass(field_, settings["wavelet"], settings["wavelet_mode"])
+    if not np.all(np.isfinite(coeffs)):  # never let one NaN poison every α of the artifact
+        raise MeshError("", f"{int((~np.isfinite(field_)).sum())} SDF samples are not finite")
+    return coeffs.reshape(-1).astype(np.float32), transform
+
+
+def store_for(encoder_cfg, cache_dir: str | Path) -> CoefficientStore:
+    settings = encoder_settings(encoder_cfg)
+    return CoefficientStore(Path(cache_dir) / "stores" / settings_hash(settings)[:16], settings)
+
+
+def project_meshes(meshes: Iterable[trimesh.Trimesh], artifact: SpectralArtifact, d: int | None = None) -> np.ndarray:
+    """Spectral features α = C V_d (k × d) of meshes not necessarily in the basis."""
+    settings = artifact.meta["row_settings"]
+    rows = [encode_mesh(m, settings)[0] for m in meshes]
+    return project(np.stack(rows), artifact.basis(d))
