@@ -23,12 +23,8 @@ interpolate_ids: []       # two shape ids or indices into the artifact's fit sha
 interpolate_steps: 8
 interpolate_space: latent # latent (PF-ODE inversion + slerp) | alpha (linear in α)
 
-sampler:
-  num_steps: 64
-  sigma_min: 0.002
-  sigma_max: 80.0
-  rho: 5.0
-  S_churn: 0.0
+# sampler.num_steps, sigma_min, sigma_max, rho, S_churn, S_min, S_max, S_noise: the EDM Heun
+# sampler's settings; their defaults are spodify.config.SamplerConfig's (one place), e.g. sampler.num_steps=32
 
 hydra:
   run:

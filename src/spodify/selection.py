@@ -27,10 +27,8 @@ Diffusion maps (Coifman & Lafon 2006), as implemented in `diffusion_maps`:
        Σ_i π_i ψ_k(i)² = 1 with π = d / Σ d the stationary distribution)
     5. coordinates Ψ_t(i) = (λ_1^t ψ_1(i), …, λ_k^t ψ_k(i)), t = 1
 The paper keeps the top 64 eigenpairs; here k = 64 non-trivial ones (k = N − 1 when
-N ≤ 64). datafold was considered and rejected: its only release (2.0.2) pins
-numpy < 1.27, scipy < 1.12 and scikit-learn ~= 1.2 and fails to import with
-scikit-learn 1.9 (`sklearn.utils._print_elapsed_time`), so the dense scipy route is
-used (N ≤ a few thousand; the eigen-solve is O(N³) but a fraction of the Chamfer cost).
+N ≤ 64). The dense scipy route suits N ≤ a few thousand (the eigen-solve is O(N³) but a
+fraction of the Chamfer cost); why not a diffusion-maps library: docs/selection.md.
 
 Caching (everything a rerun needs is on disk, default root `<store>/selection/`):
     clouds/<P>/<key>.npy        one surface cloud per store key (float32, P × 3)

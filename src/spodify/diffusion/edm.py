@@ -20,6 +20,8 @@ from typing import Optional
 import torch
 from torch import Tensor, nn
 
+from spodify.config import LossConfig  # the defaults, defined once
+
 
 # ----------------------------------------------------------------------------- preconditioning
 
@@ -70,8 +72,8 @@ class EDMPrecond(nn.Module):
 
 def sample_training_sigma(
     batch_size: int,
-    P_mean: float = -1.2,
-    P_std: float = 1.2,
+    P_mean: float = LossConfig.P_mean,
+    P_std: float = LossConfig.P_std,
     device: torch.device | str | None = None,
     generator: Optional[torch.Generator] = None,
 ) -> Tensor:

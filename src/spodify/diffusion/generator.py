@@ -50,6 +50,11 @@ def sampler_kwargs(sampler: Any) -> dict[str, Any]:
     return {k: sampler[k] for k in SAMPLER_KEYS if k in sampler}
 
 
+def last_checkpoint(run_dir: str | Path) -> Path:
+    """Where a training run keeps its latest checkpoint: <run_dir>/checkpoints/last.ckpt (it may not exist yet)."""
+    return Path(run_dir) / "checkpoints" / "last.ckpt"
+
+
 def load_checkpoint(path: str | Path) -> dict:
     """A Lightning checkpoint read with torch only (plain data, no pickled objects)."""
     from spodify.config import EncoderBackend  # the one enum a run's config carries (encoder.backend)
@@ -148,4 +153,4 @@ class Generator:
         return invert(self.net, y, progress=progress, **kw).cpu()
 
 
-__all__ = ["Generator", "CHECKPOINT_KEY", "build_network", "check_artifact_hash", "load_checkpoint", "resolve_device", "sampler_kwargs"]
+__all__ = ["Generator", "CHECKPOINT_KEY", "build_network", "check_artifact_hash", "last_checkpoint", "load_checkpoint", "resolve_device", "sampler_kwargs"]

@@ -29,6 +29,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
+from spodify.config import LossConfig
 from spodify.diffusion.edm import loss_weight, sample_training_sigma
 
 BASIS_MODES = ("closed_form", "materialize")
@@ -78,9 +79,9 @@ class SpoDifyLoss:
         lam: float,
         alpha_min: Tensor,
         s: Tensor,
-        P_mean: float = -1.2,
-        P_std: float = 1.2,
-        basis_mode: str = "closed_form",
+        P_mean: float = LossConfig.P_mean,
+        P_std: float = LossConfig.P_std,
+        basis_mode: str = LossConfig.basis_mode,
     ) -> None:
         if basis_mode not in BASIS_MODES:
             raise ValueError(f"loss.basis_mode must be one of {BASIS_MODES}, got {basis_mode!r}")

@@ -26,9 +26,8 @@ from spodify.encoder.sdf import sdf_grid
 from spodify.encoder.store import CoefficientStore, settings_hash
 from spodify.encoder.wavelet import dwt_lowpass
 
-# Bump when the encoder's numerics change: old store rows are then never reused.
-ENCODER_VERSION = 4  # 2: no NaN rows from sliver triangles; 3: compiled SDF far field (numba), numpy DWT;
-# 4: sign rule "repaired" (parts oriented outward: flipped/inside-out parts count as inside)
+# Bump when the encoder's numerics change: old store rows are then never reused (history: docs/encoder.md).
+ENCODER_VERSION = 4
 ROW_SETTINGS = ("resolution", "pad", "limiter", "tanh_scale", "clip_value", "wavelet", "wavelet_mode")
 
 

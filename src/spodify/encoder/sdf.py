@@ -9,8 +9,8 @@ Two methods compute the same field (`sdf_grid(..., method=...)`):
 barycentric point of every grid point and we take |p − closest point| (its own
 distance output is 0.07 % short, systematically); the sign is pcu's fast
 generalised winding number thresholded at ½ (of the repaired faces under the default
-rule, see 3. below). Simple and slow: ~56 s and 5 GB at
-256³ for a 31.7k-face mesh. (Where pcu's closest triangle is degenerate its
+rule, see 3. below). Simple and slow (docs/performance.md has its cost at 256³).
+(Where pcu's closest triangle is degenerate its
 barycentrics are NaN; that triangle's distance is then measured here, as a segment.)
 
 ``"fast"`` (the default), in three parts, the first two compiled with numba

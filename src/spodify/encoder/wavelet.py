@@ -52,7 +52,7 @@ def dwt_lowpass(grid: np.ndarray, wavelet: str = "coif1", mode: str = "symmetric
 
     Computed axis by axis keeping only the approximation (`lowpass_axis`), which
     equals pywt.dwtn(grid)['aaa'] to float rounding at a fraction of the cost
-    (256³ float32: 0.20 s vs 0.76 s for axis-wise pywt.dwt; docs/performance.md).
+    (timings in docs/performance.md).
     """
     grid = np.asarray(grid)
     w = pywt.Wavelet(wavelet)

@@ -26,7 +26,7 @@ import torch
 from spodify.data.meshio import save_mesh
 from spodify.io import atomic_write_json
 from spodify.encoder.artifact import SpectralArtifact
-from spodify.diffusion.generator import Generator, check_artifact_hash, sampler_kwargs
+from spodify.diffusion.generator import Generator, check_artifact_hash, last_checkpoint, sampler_kwargs
 
 
 def find_checkpoint(run_dir: Optional[str | Path], ckpt: Optional[str] = "last") -> Path:
@@ -38,7 +38,7 @@ def find_checkpoint(run_dir: Optional[str | Path], ckpt: Optional[str] = "last")
         raise FileNotFoundError(f"checkpoint {ckpt} not found")
     if run_dir is None:
         raise ValueError("generate.py needs run_dir=<a training run directory> (or ckpt=<file>)")
-    path = Path(run_dir) / "checkpoints" / "last.ckpt"
+    path = last_checkpoint(run_dir)
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist: is {run_dir} a training run directory (outputs/train/<time>)?")
     return path

@@ -56,7 +56,7 @@ class DeviceBatches:
         self.drop_last = drop_last and self.num_rows >= batch_size
         # One Lightning "epoch" spans several passes over the data when the data set is
         # small (300 shapes = 9 batches): Lightning's per-epoch overhead otherwise
-        # dominates the step time (measured: 15.6 it/s at 9 batches per epoch).
+        # dominates the step time (docs/performance.md).
         self.passes = max(1, math.ceil(int(min_batches) / max(1, self._batches_per_pass())))
         self.epoch = 0
         self.sampler = self  # found by Lightning's _set_sampler_epoch

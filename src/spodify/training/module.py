@@ -47,6 +47,35 @@ def sigma_bin_edges(P_mean: float, P_std: float, bins: int) -> Tensor:
     return torch.tensor([nd.inv_cdf(k / bins) for k in range(1, bins)], dtype=torch.float32)
 
 
+@dataclass(frozen=True)
+class SumSlots:
+    """Where each running sum sits in the on-device training vector (`_HotState.acc`, float32).
+
+    One vector so that a logging interval costs one host sync (and one all-reduce under DDP).
+    """
+
+    bins: int  # σ bins (monitor.sigma_bins)
+    LOSS = 0  # Σ L over samples
+    LOSS_ALPHA = 1  # Σ L_α over samples
+    LOSS_BASIS = 2  # Σ L_C over samples
+
+    @property
+    def loss_by_sigma(self) -> slice:  # Σ L of the samples in each σ bin
+        return slice(3, 3 + self.bins)
+
+    @property
+    def count_by_sigma(self) -> slice:  # number of samples in each σ bin
+        return slice(3 + self.bins, 3 + 2 * self.bins)
+
+    @property
+    def grad_norm(self) -> int:  # Σ ‖g‖ over optimiser steps
+        return 3 + 2 * self.bins
+
+    @property
+    def size(self) -> int:
+        return 4 + 2 * self.bins
+
+
 @dataclass
 class _HotState:
     """Settings and counters touched every training step."""
@@ -56,7 +85,8 @@ class _HotState:
     ema_warmup: bool
     log_every: int
     grad_clip: float
-    acc: Optional[Tensor] = None  # on-device sums, see SpoDifyModule._accumulate
+    slots: SumSlots
+    acc: Optional[Tensor] = None  # on-device sums, laid out as `slots`
     acc_steps: int = 0
     acc_count: int = 0
     t_log: Optional[float] = None
@@ -90,6 +120,7 @@ class SpoDifyModule(pl.LightningModule):
         self.hot = _HotState(
             ema_decay=float(c.ema.decay), ema_every=max(1, int(c.ema.update_every)), ema_warmup=bool(c.ema.warmup),
             log_every=max(1, int(c.monitor.log_every_n_steps)), grad_clip=float(c.optim.grad_clip or 0.0),
+            slots=SumSlots(self.sigma_edges.numel() + 1),
         )
         self.start_step = 0
         self.t_train_start: Optional[float] = None
@@ -182,7 +213,7 @@ class SpoDifyModule(pl.LightningModule):
             return
         norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
         if hot.acc is not None:
-            hot.acc[-1] += norm
+            hot.acc[hot.slots.grad_norm] += norm
         if not max_norm or max_norm <= 0:
             return
         scale = (norm / float(max_norm)).clamp(min=1.0).float()
@@ -249,18 +280,17 @@ class SpoDifyModule(pl.LightningModule):
     # --------------------------------------------------------------------- logging without per-step syncs
 
     def _accumulate(self, terms) -> None:
-        """Add [ΣL, ΣL_α, ΣL_C, (unused), ΣL per σ bin…, n per σ bin…, Σ‖g‖] on the device (no host sync)."""
-        hot = self.hot
-        bins = self.sigma_edges.numel() + 1
+        """Add this step's loss sums, per σ bin too, to the on-device vector (`SumSlots`; no host sync)."""
+        hot, slots = self.hot, self.hot.slots
         L = terms.loss.detach()
         if hot.acc is None or hot.acc.device != L.device:
-            hot.acc = torch.zeros(4 + 2 * bins + 1, device=L.device, dtype=torch.float32)
+            hot.acc = torch.zeros(slots.size, device=L.device, dtype=torch.float32)
         acc = hot.acc
         idx = torch.bucketize(terms.sigma.detach().log(), self.sigma_edges)
-        acc[:3] += torch.stack([L.sum(), terms.loss_alpha.detach().sum(), terms.loss_basis.detach().sum()])
+        acc[slots.LOSS : slots.LOSS_BASIS + 1] += torch.stack([L.sum(), terms.loss_alpha.detach().sum(), terms.loss_basis.detach().sum()])
         hot.acc_count += L.numel()
-        acc[4 : 4 + bins].index_add_(0, idx, L)
-        acc[4 + bins : 4 + 2 * bins].index_add_(0, idx, torch.ones_like(L))
+        acc[slots.loss_by_sigma].index_add_(0, idx, L)
+        acc[slots.count_by_sigma].index_add_(0, idx, torch.ones_like(L))
         hot.acc_steps += 1
 
     def sigma_bin_names(self) -> list[str]:
@@ -275,17 +305,15 @@ class SpoDifyModule(pl.LightningModule):
         acc = hot.acc
         if world > 1:  # every rank flushes at the same steps (acc_steps counts optimiser steps): one all-reduce
             acc = self.trainer.strategy.reduce(acc.clone(), reduce_op="sum")
-        v = acc.tolist()
-        if world > 1:
-            v[-1] /= world  # the gradient norm is the same on every rank (gradients are all-reduced)
-        bins = self.sigma_edges.numel() + 1
+        v, slots = acc.tolist(), hot.slots
+        grad_norm = v[slots.grad_norm] / world  # the same on every rank (gradients are all-reduced)
         n = max(hot.acc_count * world, 1)  # equal batches on every rank (DeviceBatches / DistributedSampler)
-        metrics = {"train/loss": v[0] / n, "train/loss_alpha": v[1] / n, "train/loss_basis": v[2] / n}
-        for name, s, k in zip(self.sigma_bin_names(), v[4 : 4 + bins], v[4 + bins : 4 + 2 * bins]):
+        metrics = {"train/loss": v[slots.LOSS] / n, "train/loss_alpha": v[slots.LOSS_ALPHA] / n, "train/loss_basis": v[slots.LOSS_BASIS] / n}
+        for name, s, k in zip(self.sigma_bin_names(), v[slots.loss_by_sigma], v[slots.count_by_sigma]):
             if k > 0:
                 metrics[f"train_loss_by_sigma/{name}"] = s / k
-        if v[-1] > 0:
-            metrics["train/grad_norm"] = v[-1] / hot.acc_steps
+        if grad_norm > 0:
+            metrics["train/grad_norm"] = grad_norm / hot.acc_steps
         now = time.perf_counter()
         if hot.t_log is not None:
             rate = hot.acc_steps / (now - hot.t_log)

@@ -32,6 +32,7 @@ from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint, TQ
 from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
+from spodify.diffusion.generator import last_checkpoint
 from spodify.io import atomic_write_json
 from spodify.training.callbacks import PreviewCallback
 from spodify.training.datamodule import SpectralDataModule
@@ -75,7 +76,7 @@ def resolve_ckpt_path(ckpt_path: Optional[str], run_dir: Path) -> Optional[str]:
     if ckpt_path in (None, "", "null"):
         return None
     if ckpt_path == "last":
-        last = run_dir / "checkpoints" / "last.ckpt"
+        last = last_checkpoint(run_dir)
         if last.exists():
             return str(last)
         print(f"[train] ckpt_path=last but {last} does not exist: starting a fresh run "
@@ -127,7 +128,7 @@ def build(cfg: DictConfig, run_dir: Path, logger: bool = True):
     kwargs.update(OmegaConf.to_container(cfg.trainer, resolve=True) if isinstance(cfg.trainer, DictConfig) else dict(cfg.trainer))
     callbacks: list[pl.Callback] = []
     if kwargs.get("enable_checkpointing", True):
-        callbacks.append(ModelCheckpoint(dirpath=run_dir / "checkpoints", save_top_k=0, save_last=True,
+        callbacks.append(ModelCheckpoint(dirpath=last_checkpoint(run_dir).parent, save_top_k=0, save_last=True,
                                          every_n_train_steps=cfg.checkpoint_every_n_steps))
     if kwargs.get("enable_progress_bar", True):
         callbacks.append(TQDMProgressBar(refresh_rate=m.progress_refresh_rate))
@@ -163,7 +164,7 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict[str, Any]:
     t_end = time.perf_counter()
     wall = t_end - t0
     train_time = t_end - module.t_train_start if module.t_train_start is not None else wall
-    last = run_dir / "checkpoints" / "last.ckpt"
+    last = last_checkpoint(run_dir)
     trainer.save_checkpoint(str(last), weights_only=False)  # full state: resumable
     steps = int(trainer.global_step) - module.start_step
     rates = module.interval_rates
