@@ -18,10 +18,10 @@ import numpy as np
 import torch
 
 from spodify.config import DataConfig, EncoderConfig
-from spodify.diffusion.edm import sample
+from spodify.diffusion.sampling import sample
 from spodify.diffusion.normalize import NORMALIZATIONS, AlphaNormalizer
-from spodify.encode import prepare_artifact
-from spodify.spectral_basis import SpectralArtifact
+from spodify.pipeline.prepare import prepare_artifact
+from spodify.encoder.artifact import SpectralArtifact
 
 
 class IdealDenoiser(torch.nn.Module):

@@ -35,14 +35,14 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import trimesh
 
-from spodify.spectral_basis import SpectralArtifact
+from spodify.io import atomic_path
+from spodify.encoder.artifact import SpectralArtifact
 
 log = logging.getLogger(__name__)
 
@@ -65,12 +65,10 @@ PROJ_STYLE = dict(marker="o", s=22, color="tab:red", edgecolor="none", alpha=0.7
 
 
 def _save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
-    """Write a matplotlib Figure as PNG atomically (temp file + os.replace)."""
+    """Write a matplotlib Figure as PNG atomically (`spodify.io.atomic_path`)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=dpi, format="png")
-    os.replace(tmp, path)
+    with atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
     return path
 
 
@@ -141,7 +139,7 @@ def basis_meshes(
     font has no σ). Lobe meshes lie in the normalised cube (with its corner markers);
     None where a level is not crossed.
     """
-    from spodify.decode import coefficients_to_field, decode_coefficients, decode_features, field_to_mesh
+    from spodify.encoder.decode import coefficients_to_field, decode_coefficients, decode_features, field_to_mesh
 
     if modes not in ("extremes", "mean"):
         raise ValueError(f"modes must be 'extremes' or 'mean', got {modes!r}")
@@ -174,8 +172,8 @@ def basis_meshes(
 
 
 def write_basis_picture(artifact: SpectralArtifact, path: str | Path, columns: Sequence[int] | None = None, image_size: int = 224) -> Path:
-    """basis.png: `basis_meshes` rendered with `spodify.render.render_meshes`."""
-    from spodify.render import render_meshes
+    """basis.png: `basis_meshes` rendered with `spodify.viz.render.render_meshes`."""
+    from spodify.viz.render import render_meshes
 
     meshes, titles, ncols = basis_meshes(artifact, columns)
     render_meshes(meshes, path, ncols=ncols, titles=titles, image_size=image_size)
