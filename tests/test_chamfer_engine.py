@@ -65,17 +65,17 @@ def test_index_keeps_the_points_and_boxes_bound_them(surface_clouds):
             np.testing.assert_array_equal(ix.nodes[n, 3:, L + leaf], p.max(axis=1))
         for k in range(1, L):  # every parent box holds its children's boxes
             assert np.all(ix.nodes[n, :3, k] <= ix.nodes[n, :3, 2 * k]) and np.all(ix.nodes[n, 3:, k] >= ix.nodes[n, 3:, 2 * k + 1])
-    assert ix.pts.dtype == np.float32 and cloud_index(surface_clouds.astype(np.float64)).pts.dtype == np.float64
+    assert ix.pts.dtype == ix.nodes.dtype == np.float32
+    assert cloud_index(surface_clouds.astype(np.float64)).nodes.dtype == np.float64
     assert cloud_index(ix) is ix
 
 
 def _pair_minima(ix, i, j):
     L = len(ix.starts) - 1
     ba, bb = np.empty(16 * L, ix.pts.dtype), np.empty(16 * L, ix.pts.dtype)
-    ua, ub = np.empty(2 * L, ix.pts.dtype), np.empty(2 * L, ix.pts.dtype)
-    stack = np.empty((4 * (2 + 4 * L), 2), np.int64)
+    gap, cand = np.empty(L, ix.pts.dtype), np.empty(L, np.int64)
     cd, evals = nn_kernels.pair_chamfer(ix.pts[i], ix.nodes[i], ix.starts, ix.pts[j], ix.nodes[j], ix.starts,
-                                        ba, bb, ua, ub, stack)
+                                        ba, bb, gap, cand)
     return cd, evals, ba, bb
 
 

@@ -14,17 +14,18 @@ kdtree otherwise); both give the same nearest neighbours, so the same matrices t
 rounding (tests/test_chamfer_engine.py).
 
 **kdtree** (CPU, exact; :mod:`spodify.metrics.nn_kernels`): every cloud is indexed once
-(:func:`cloud_index`: balanced k-d leaves of 16 points with tight boxes) and each pair
-is a dual-tree traversal: seeds give every leaf a first bound, then a leaf pair is
-computed only if its box gap is below the largest current minimum of one of its two
-leaves. A skipped pair cannot lower any minimum (its points are at least the gap
-apart), so every minimum is the true nearest-neighbour squared distance. Distances are
-computed directly, ``(a - b)^2`` summed over x, y, z, in the clouds' dtype, and the two
-means are summed in float64. For float32 clouds, with ``u = 2^-24``, each squared
-difference carries at most three roundings and the two additions of non-negative terms
-two more, so ``|d~ - d| <= 5u d = 3e-7 d``; skipped candidates are at least the (float64)
-gap away, which is not below the computed minimum, so every per-point minimum, and hence
-the CD, is within 3e-7 relative of the exact value (well inside 1e-6). Float64 clouds
+(:func:`cloud_index`: balanced k-d leaves of 16 points with tight boxes). For each leaf
+of one cloud the other's leaves are screened by box gap against the largest current
+minimum of the leaf's points, then by each point's own gap to the leaf's box against
+its own minimum; only the surviving 16 x 16 blocks of distances are computed. A skipped
+block cannot lower any minimum (every computed distance to a box is at least the
+computed gap to it, the gaps being computed in the same arithmetic), so every minimum is
+the brute-force one. Distances are computed directly, ``(a - b)^2`` summed over x, y, z,
+in the clouds' dtype, and the two means are summed in float64. For float32 clouds, with
+``u = 2^-24``, each squared difference carries at most three roundings and the two
+additions of non-negative terms two more, so ``|d~ - d| <= 5u d = 3e-7 d``; the engine's
+minima are those of float32 brute force, so every per-point minimum, and hence the CD,
+is within 3e-7 relative of the exact value (well inside 1e-6). Float64 clouds
 are computed in float64. Pairs are grouped in 32 x 32 tiles, run by worker threads
 that take the next tile when they finish one (the kernel releases the GIL), so a
 thread that a shared machine deschedules delays only its own tile; with
@@ -165,7 +166,8 @@ class CloudIndex:
     Attributes:
         pts: ``(N, 3, L S)`` points in leaf order, ``S`` slots per leaf (a leaf with fewer
             points repeats its first one); float32 for float32 input, else float64.
-        nodes: ``(N, 6, 2L)`` float64 node boxes, heap order (root 1, leaves L..2L-1).
+        nodes: ``(N, 6, 2L)`` node boxes in the points' dtype, heap order (root 1,
+            leaves L..2L-1).
         starts: ``(L + 1,)`` int64 leaf boundaries, the same for every cloud.
     """
 
@@ -215,7 +217,7 @@ def cloud_index(X: ArrayLike | CloudIndex) -> CloudIndex:
     x = np.ascontiguousarray(x if x.dtype in (np.float32, np.float64) else x.astype(np.float64))
     starts = nn_kernels.leaf_starts(x.shape[1], nn_kernels.S)
     pts = np.empty((x.shape[0], 3, nn_kernels.S * (len(starts) - 1)), dtype=x.dtype)
-    nodes = np.empty((x.shape[0], 6, 2 * (len(starts) - 1)), dtype=np.float64)
+    nodes = np.empty((x.shape[0], 6, 2 * (len(starts) - 1)), dtype=x.dtype)
     nn_kernels.build_index(x, starts, pts, nodes)
     return CloudIndex(pts, nodes, starts)
 
@@ -336,9 +338,9 @@ def pairwise_chamfer(
         X: ``(N, P, 3)`` clouds (numpy or torch), or their :func:`cloud_index`.
         Y: ``(M, Q, 3)`` clouds or index; ``None`` means ``Y = X``, computed from the
             upper triangle only (half the work), mirrored, with an exact zero diagonal.
-        engine: ``"kdtree"``: the exact nearest-neighbour engine on CPU (numba, float64
-            distances; see the module docstring); ``"torch"``: brute force in blocks on
-            ``device`` (``dtype``); ``"auto"``: ``"torch"`` when ``device`` resolves to
+        engine: ``"kdtree"``: the exact nearest-neighbour engine on CPU (numba; float32
+            distances for float32 clouds, float64 otherwise; see the module docstring);
+            ``"torch"``: brute force in blocks on ``device`` (``dtype``); ``"auto"``: ``"torch"`` when ``device`` resolves to
             CUDA and X is not an index, else ``"kdtree"``.
         threads: kdtree: worker threads (default: the CPUs of this process's affinity).
             torch: unused (torch's own thread setting applies).
@@ -372,7 +374,8 @@ def pairwise_chamfer(
         iy = None if Y is None else cloud_index(Y)
         if dtype == torch.float64 or (iy is not None and ix.pts.dtype != iy.pts.dtype):
             # float64 asked for, or mixed dtypes: one kernel, in float64
-            ix, iy = (None if i is None else CloudIndex(i.pts.astype(np.float64), i.nodes, i.starts) for i in (ix, iy))
+            ix, iy = (None if i is None else CloudIndex(i.pts.astype(np.float64), i.nodes.astype(np.float64), i.starts)
+                      for i in (ix, iy))
         return _kd_matrix(ix, iy, threads=threads, progress=progress, desc=desc, resume_dir=resume_dir, tile=32)
     if indexed:
         raise ValueError("the torch engine needs point clouds, not a CloudIndex")

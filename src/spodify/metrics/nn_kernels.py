@@ -7,24 +7,32 @@ counts ``n // 2`` and ``n - n // 2``, so every cloud of ``P`` points has the sam
 boundaries ``starts``) into ``L = 2**depth`` leaves of at most ``S = 16`` points, stored
 as ``pts (3, L S)`` in the input dtype, leaf ``l`` in slots ``[l S, l S + S)`` (a leaf of
 fewer points repeats its first point in the spare slots; padding never enters a mean),
-and the tight boxes of all nodes, ``node (6, 2L)`` float64 rows ``xlo, ylo, zlo, xhi, yhi,
-zhi`` in heap order (root 1, children of ``k`` at ``2k``, ``2k + 1``, leaf ``l`` at ``L + l``).
+and the tight boxes of all nodes, ``node (6, 2L)`` in the same dtype (min / max of stored
+coordinates, so exact), rows ``xlo, ylo, zlo, xhi, yhi, zhi`` in heap order (root 1,
+children of ``k`` at ``2k``, ``2k + 1``, leaf ``l`` at ``L + l``).
 
-One pair (A, B), both directions in one traversal, ``ba`` / ``bb`` the current minima of
-A's / B's points and ``ua[k]`` / ``ub[k]`` their maxima over node ``k``:
+One pair (A, B) is two directions; A -> B, for every leaf i of A (``ba`` the current
+minima of its points, ``bound`` their maximum):
 
-1. Seeds: every leaf of A against the leaf of B reached by descending B's tree towards
-   the nearer box centre, and the same for every leaf of B: first finite bounds.
-2. Dual-tree traversal from the root pair, nearer child pairs first: a node pair whose
-   squared box gap ``g`` satisfies ``g >= ua[p]`` and ``g >= ub[q]`` is dropped; at a leaf
-   pair, A's points are compared with all of B's if ``g < ua[p]`` and B's with A's if
-   ``g < ub[q]``, and the bounds of both paths to the root are refreshed.
+1. the squared box gap from leaf i to every leaf box of B (one vectorised loop);
+2. seed: the leaf of B reached by descending B's tree towards the nearer box centre
+   gives every point a first minimum and ``bound`` a finite value;
+3. candidates: the leaves of B whose gap is below ``bound`` (a branch-free compaction);
+4. for each candidate still below the (shrinking) ``bound``: the gap from each of the
+   16 points to the leaf's box is compared with that point's own minimum, and only if
+   some point could improve is the 16 x 16 block of distances computed.
 
-Exactness: every point of a dropped pair is at least ``g`` from every point of the other
-node, and ``g`` is not below any current minimum of its node, so no minimum could have
-been lowered; ties give the same value. The leaf loop (16 x 16 distances, no branch, no
-store in the inner loop, leaf views so that indices need no wraparound checks) is the
-form LLVM vectorises; a store or a branch per point in it made it several times slower.
+Exactness: a skipped leaf's box is at least ``g`` (leaf gap, or a point's own gap) from
+the points it was skipped for, and ``g`` is not below their minima. Gaps are computed in
+the points' dtype with the same operations in the same order as a distance
+(``(t_x^2 + t_y^2) + t_z^2`` with ``t_c = max(lo_c - a_c, a_c - hi_c, 0)``); for a point b
+in the box ``|a_c - b_c| >= t_c`` exactly, and IEEE rounding is monotone, so every
+*computed* distance to the box is ``>=`` the computed gap: no skipped candidate could
+have lowered a computed minimum, and the minima equal brute force in the same
+arithmetic bit for bit (tests/test_chamfer_engine.py checks it). The block loop (16 x
+16 distances, no branch, no store in the inner loop, leaf views so that indices need no
+wraparound checks) is the form LLVM vectorises; a store or a branch per point in it made
+it several times slower, as did 8-point blocks (their fully unrolled loops stay scalar).
 """
 
 from __future__ import annotations
@@ -53,7 +61,8 @@ def leaf_starts(p: int, leaf_size: int) -> np.ndarray:
 
 @nb.njit(**_JIT)
 def _build_one(x, starts, pts, node) -> None:
-    """One cloud ``x (P, 3)`` -> ``pts (3, L S)`` leaf slots, ``node (6, 2L)`` boxes."""
+    """One cloud ``x (P, 3)`` -> ``pts (3, L S)`` leaf slots, ``node (6, 2L)`` boxes
+    (both in x's dtype)."""
     p = x.shape[0]
     perm = np.arange(p)
     L = starts.shape[0] - 1
@@ -110,7 +119,7 @@ def _build_one(x, starts, pts, node) -> None:
 @nb.njit(**_JIT)
 def build_index(X, starts, pts, node) -> None:
     """Clouds ``X (N, P, 3)`` -> leaf slots ``pts (N, 3, L S)`` and node boxes
-    ``node (N, 6, 2L)`` float64."""
+    ``node (N, 6, 2L)``, both in X's dtype."""
     for n in range(X.shape[0]):
         _build_one(X[n], starts, pts[n], node[n])
 
@@ -121,41 +130,6 @@ def _leaf_max(v, leaf) -> float:
     for t in range(1, S):
         m = max(m, v[leaf * S + t])
     return m
-
-
-@nb.njit(inline="always", **_JIT)
-def _gap2(abox, i, bbox, j) -> float:
-    """Squared distance between box i of A and box j of B (0 when they overlap)."""
-    g = 0.0
-    for c in range(3):
-        t = max(bbox[c, j] - abox[3 + c, i], abox[c, i] - bbox[3 + c, j])
-        if t > 0.0:
-            g += t * t
-    return g
-
-
-
-
-@nb.njit(inline="always", **_JIT)
-def _raise_bound(u, k, v) -> None:
-    """Set node k's bound to v (it only decreases) and refresh its ancestors' maxima."""
-    u[k] = v
-    while k > 1:
-        p = k >> 1
-        m = max(u[2 * p], u[2 * p + 1])
-        if m == u[p]:
-            break
-        u[p] = m
-        k = p
-
-
-@nb.njit(inline="always", **_JIT)
-def _cdist2(abox, p, bbox, q) -> float:
-    d = 0.0
-    for c in range(3):
-        t = (abox[c, p] + abox[3 + c, p]) - (bbox[c, q] + bbox[3 + c, q])
-        d += t * t
-    return d
 
 
 @nb.njit(inline="always", **_JIT)
@@ -198,6 +172,16 @@ def _slot_mean(v, starts) -> float:
 
 
 @nb.njit(inline="always", **_JIT)
+def _cdist2(anode, p, bnode, q) -> float:
+    """Squared distance (float64) between the centres of A's node p and B's node q, x4."""
+    d = 0.0
+    for c in range(3):
+        t = (np.float64(anode[c, p]) + np.float64(anode[3 + c, p])) - (np.float64(bnode[c, q]) + np.float64(bnode[3 + c, q]))
+        d += t * t
+    return d
+
+
+@nb.njit(inline="always", **_JIT)
 def _descend(anode, p, bnode, LB) -> int:
     """The leaf of B reached from the root by always taking the child whose box centre
     is nearer to the centre of A's node p."""
@@ -210,112 +194,109 @@ def _descend(anode, p, bnode, LB) -> int:
     return q
 
 
-@nb.njit(**_JIT)
-def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, ua, ub, stack) -> tuple:
-    """CD of one pair (seeds, then the dual-tree traversal; see the module docstring).
+@nb.njit(inline="always", **_JIT)
+def _any_closer(ap, i, ba, bnode, k) -> bool:
+    """Whether some point of A's leaf i is nearer to B's node box k than its current
+    minimum (``ba``): the per-point lower bound, computed in the points' dtype with the
+    same operation order as a distance (see the module docstring)."""
+    xlo = bnode[0, k]
+    ylo = bnode[1, k]
+    zlo = bnode[2, k]
+    xhi = bnode[3, k]
+    yhi = bnode[4, k]
+    zhi = bnode[5, k]
+    ax = ap[0, i * S : i * S + S]
+    ay = ap[1, i * S : i * S + S]
+    az = ap[2, i * S : i * S + S]
+    mm = ba[i * S : i * S + S]
+    z0 = xlo - xlo
+    c = 0
+    for s in range(S):
+        x = ax[s]
+        y = ay[s]
+        z = az[s]
+        tx = max(max(xlo - x, x - xhi), z0)
+        ty = max(max(ylo - y, y - yhi), z0)
+        tz = max(max(zlo - z, z - zhi), z0)
+        c += (tx * tx + ty * ty + tz * tz) < mm[s]
+    return c > 0
 
-    ``ap (3, LA S)``, ``anode (6, 2 LA)``, ``asrt (LA + 1,)`` (and B's); scratch ``ba
-    (LA S,)``, ``bb (LB S,)`` in the points' dtype, ``ua (2 LA,)``, ``ub (2 LB,)``,
-    ``stack (K, 2)`` int64 with ``K >= 4 (depth_A + depth_B + 1)``. Returns
+
+@nb.njit(inline="always", **_JIT)
+def _direction(ap, anode, LA, bp, bnode, LB, ba, gap, cand) -> int:
+    """``ba[k] = min_b |a_k - b|^2`` for every slot k of A (steps 1-4 of the module
+    docstring); ``gap (LB,)``, ``cand (LB,)`` scratch. Returns the distances computed."""
+    bxlo = bnode[0, LB : 2 * LB]
+    bylo = bnode[1, LB : 2 * LB]
+    bzlo = bnode[2, LB : 2 * LB]
+    bxhi = bnode[3, LB : 2 * LB]
+    byhi = bnode[4, LB : 2 * LB]
+    bzhi = bnode[5, LB : 2 * LB]
+    evals = 0
+    for i in range(LA):
+        axlo = anode[0, LA + i]
+        aylo = anode[1, LA + i]
+        azlo = anode[2, LA + i]
+        axhi = anode[3, LA + i]
+        ayhi = anode[4, LA + i]
+        azhi = anode[5, LA + i]
+        z0 = axlo - axlo
+        for j in range(LB):  # 1. box gaps to every leaf of B (vectorised)
+            tx = max(max(bxlo[j] - axhi, axlo - bxhi[j]), z0)
+            ty = max(max(bylo[j] - ayhi, aylo - byhi[j]), z0)
+            tz = max(max(bzlo[j] - azhi, azlo - bzhi[j]), z0)
+            gap[j] = tx * tx + ty * ty + tz * tz
+        j0 = _descend(anode, LA + i, bnode, LB) - LB  # 2. seed
+        for t in range(S):
+            ba[i * S + t] = math.inf
+        evals += _rows(ap, bp, i, j0, ba)
+        bound = _leaf_max(ba, i)
+        gap[j0] = math.inf
+        n = 0
+        for j in range(LB):  # 3. candidates, branch-free
+            cand[n] = j
+            n += gap[j] < bound
+        for k in range(n):  # 4. leaf gap, then per-point gaps, then the 16 x 16 block
+            j = cand[k]
+            if gap[j] >= bound or not _any_closer(ap, i, ba, bnode, LB + j):
+                continue
+            evals += _rows(ap, bp, i, j, ba)
+            bound = _leaf_max(ba, i)
+    return evals
+
+
+@nb.njit(**_JIT)
+def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand) -> tuple:
+    """CD of one pair: both directions (see the module docstring).
+
+    ``ap (3, LA S)``, ``anode (6, 2 LA)`` in the points' dtype, ``asrt (LA + 1,)`` (and
+    B's); scratch ``ba (LA S,)``, ``bb (LB S,)`` in the points' dtype, ``gap
+    (max(LA, LB),)`` in the points' dtype, ``cand`` int64 of the same length. On return
+    ``ba`` / ``bb`` hold every slot's squared nearest-neighbour distance. Returns
     ``(CD, distances computed)``.
     """
     LA = asrt.shape[0] - 1
     LB = bsrt.shape[0] - 1
-    for k in range(LA * S):
-        ba[k] = math.inf
-    for k in range(LB * S):
-        bb[k] = math.inf
-    evals = 0
-    for i in range(LA):
-        q = _descend(anode, LA + i, bnode, LB)
-        evals += _rows(ap, bp, i, q - LB, ba)
-    for j in range(LB):
-        p = _descend(bnode, LB + j, anode, LA)
-        evals += _rows(bp, ap, j, p - LA, bb)
-    for i in range(LA):
-        ua[LA + i] = _leaf_max(ba, i)
-    for k in range(LA - 1, 0, -1):
-        ua[k] = max(ua[2 * k], ua[2 * k + 1])
-    for j in range(LB):
-        ub[LB + j] = _leaf_max(bb, j)
-    for k in range(LB - 1, 0, -1):
-        ub[k] = max(ub[2 * k], ub[2 * k + 1])
-    stack[0, 0] = 1
-    stack[0, 1] = 1
-    top = 1
-    cp = np.empty(4, np.int64)
-    cq = np.empty(4, np.int64)
-    cd = np.empty(4)
-    while top > 0:
-        top -= 1
-        p = stack[top, 0]
-        q = stack[top, 1]
-        g = _gap2(anode, p, bnode, q)
-        need_a = g < ua[p]
-        need_b = g < ub[q]
-        if not need_a and not need_b:
-            continue
-        pl = p >= LA
-        ql = q >= LB
-        if pl and ql:
-            i = p - LA
-            j = q - LB
-            if need_a:
-                evals += _rows(ap, bp, i, j, ba)
-                _raise_bound(ua, p, _leaf_max(ba, i))
-            if need_b:
-                evals += _rows(bp, ap, j, i, bb)
-                _raise_bound(ub, q, _leaf_max(bb, j))
-            continue
-        n = 0
-        if not pl and not ql:
-            for a in range(2):
-                for b in range(2):
-                    cp[n] = 2 * p + a
-                    cq[n] = 2 * q + b
-                    n += 1
-        elif not pl:
-            for a in range(2):
-                cp[n] = 2 * p + a
-                cq[n] = q
-                n += 1
-        else:
-            for b in range(2):
-                cp[n] = p
-                cq[n] = 2 * q + b
-                n += 1
-        for k in range(n):
-            cd[k] = _cdist2(anode, cp[k], bnode, cq[k])
-        for k in range(1, n):
-            t = k
-            while t > 0 and cd[t] > cd[t - 1]:
-                cd[t], cd[t - 1] = cd[t - 1], cd[t]
-                cp[t], cp[t - 1] = cp[t - 1], cp[t]
-                cq[t], cq[t - 1] = cq[t - 1], cq[t]
-                t -= 1
-        for k in range(n):
-            stack[top, 0] = cp[k]
-            stack[top, 1] = cq[k]
-            top += 1
+    evals = _direction(ap, anode, LA, bp, bnode, LB, ba, gap, cand)
+    evals += _direction(bp, bnode, LB, ap, anode, LA, bb, gap, cand)
     return _slot_mean(ba, asrt) + _slot_mean(bb, bsrt), evals
 
 
 @nb.njit(**_JIT)
 def chamfer_pairs(apts, anode, asrt, bpts, bnode, bsrt, ii, jj, out) -> int:
     """``out[k] = CD(A[ii[k]], B[jj[k]])`` for a list of pairs; returns the distances
-    computed. ``apts (N, 3, P)``, ``anode (N, 6, 2LA)``; B likewise."""
+    computed. ``apts (N, 3, L S)``, ``anode (N, 6, 2L)``; B likewise, same dtype."""
     LA = asrt.shape[0] - 1
     LB = bsrt.shape[0] - 1
     ba = np.empty(LA * S, apts.dtype)
     bb = np.empty(LB * S, bpts.dtype)
-    ua = np.empty(2 * LA)
-    ub = np.empty(2 * LB)
-    stack = np.empty((4 * (2 + 2 * (LA + LB)), 2), np.int64)
+    gap = np.empty(max(LA, LB), apts.dtype)
+    cand = np.empty(max(LA, LB), np.int64)
     evals = 0
     for k in range(ii.shape[0]):
         i = ii[k]
         j = jj[k]
-        cd, e = pair_chamfer(apts[i], anode[i], asrt, bpts[j], bnode[j], bsrt, ba, bb, ua, ub, stack)
+        cd, e = pair_chamfer(apts[i], anode[i], asrt, bpts[j], bnode[j], bsrt, ba, bb, gap, cand)
         out[k] = cd
         evals += e
     return evals
