@@ -2,7 +2,8 @@
 
 * :mod:`.chamfer`: Chamfer distance (squared NN distances, both directions summed):
   an exact nearest-neighbour engine on CPU (:mod:`.nn_kernels`, numba) and batched
-  brute force in torch for GPUs; exact / Sinkhorn EMD.
+  brute force in torch for GPUs; exact / auction (numba, :mod:`.emd_kernels`) / Sinkhorn
+  EMD.
 * :mod:`.generation`: MMD (× 10³), COV (%), 1-NNA (%), JSD (bits) and shape novelty.
 * :mod:`.pointclouds`: area-uniform surface sampling and unit-cube / unit-sphere
   normalisation.

@@ -434,11 +434,39 @@ def _emd_pair(a: np.ndarray, b: np.ndarray, method: str) -> float:
     return float(emd)
 
 
+def _auction_matrix(x: np.ndarray, y: np.ndarray, symmetric: bool, eps: float, threads: int | None,
+                    progress: bool, desc: str) -> np.ndarray:
+    from . import emd_kernels
+
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(f"auction EMD needs clouds with equal point counts, got {x.shape[1]} and {y.shape[1]}")
+    n, m = len(x), len(y)
+    out = np.zeros((n, m), dtype=np.float64)
+    chunks = [(ii, jj) for ii, jj in _pairs(n, m, symmetric, batch=8)]
+
+    def run(item: tuple) -> tuple:
+        ii, jj = item
+        vals, lower = np.empty(len(ii)), np.empty(len(ii))
+        emd_kernels.emd_pairs(x, y, ii, jj, eps, 5.0, vals, lower)
+        return ii, jj, vals
+
+    total = n * (n - 1) // 2 if symmetric else n * m
+    workers = max(1, min(int(threads or default_threads()), len(chunks) or 1))
+    with tqdm(total=total, desc=desc, unit="pair", disable=not progress) as bar, \
+            ThreadPoolExecutor(max_workers=workers) as pool:
+        for ii, jj, vals in pool.map(run, chunks):
+            out[ii, jj] = vals
+            bar.update(len(ii))
+    return out + out.T if symmetric else out
+
+
 def pairwise_emd(
     X: ArrayLike,
     Y: ArrayLike | None = None,
     *,
-    method: Literal["exact", "sinkhorn"] = "exact",
+    method: Literal["exact", "auction", "sinkhorn"] = "exact",
+    eps: float = 1e-4,
+    threads: int | None = None,
     progress: bool = True,
     desc: str = "emd",
 ) -> np.ndarray:
@@ -449,25 +477,37 @@ def pairwise_emd(
     Methods:
         ``"exact"``: optimal assignment (scipy ``linear_sum_assignment``; with equal
             point counts and uniform weights the optimal plan is a permutation).
-            About 0.8 s per pair of 2048-point clouds on one core here.
+        ``"auction"``: :mod:`spodify.metrics.emd_kernels` (numba, epsilon-scaling
+            auction, equal point counts): a true assignment, so never below the exact
+            value, and at most ``eps`` (length units) above it by eps-complementary
+            slackness; tests/test_emd.py checks that bracket against scipy. Pairs are
+            spread over ``threads`` worker threads.
         ``"sinkhorn"``: point-cloud-utils' ``earth_movers_distance`` (entropic
-            Sinkhorn, 100 iterations). An approximation: measured here 16-28 s per
-            2048-point pair and 20-40 % *below* the exact value (its plan has not
-            converged). Kept for comparison only.
+            Sinkhorn, 100 iterations): not converged at 2048 points, biased low, slow;
+            kept for comparison only.
+
+        Cost per pair of each, measured: docs/performance.md (Metrics).
 
     Args:
         X: ``(N, P, 3)``; Y: ``(M, P, 3)`` or ``None`` (``Y = X``, upper triangle only).
         method: see above.
+        eps: auction only: the final epsilon, the bound on ``EMD_auction - EMD``.
+        threads: auction only: worker threads (default: the CPUs of this process).
         progress: tqdm bar over pairs.
 
     Returns:
         ``(N, M)`` float64, length units.
     """
-    if method not in ("exact", "sinkhorn"):
-        raise ValueError(f"unknown EMD method {method!r}")
+    if method not in ("exact", "auction", "sinkhorn"):
+        raise ValueError(f"unknown EMD method {method!r}; choose exact, auction or sinkhorn")
+    if not eps > 0:
+        raise ValueError(f"eps must be positive, got {eps}")
     x = _as_clouds(X, "X").cpu().double().numpy()
     symmetric = Y is None
     y = x if symmetric else _as_clouds(Y, "Y").cpu().double().numpy()
+    if method == "auction":
+        return _auction_matrix(np.ascontiguousarray(x), np.ascontiguousarray(y), symmetric, float(eps), threads,
+                               progress, desc)
     n, m = len(x), len(y)
     out = np.zeros((n, m), dtype=np.float64)
     total = n * (n - 1) // 2 if symmetric else n * m

@@ -38,7 +38,8 @@ Notation: ``N`` samples ``S``, ``M`` references ``R``, ``P`` points per cloud,
   ``M = (P + Q) / 2`` and entropies in **base 2** (``scipy.stats.entropy(..., base=2)``),
   so JSD is in bits, in ``[0, 1]``: 0 for equal histograms, 1 for disjoint ones. The
   grid spans ``[-0.5, 0.5]³``, the paper's unit-cube normalisation.
-* **EMD** (optional): see :func:`spodify.metrics.chamfer.pairwise_emd`; MMD/COV/1-NNA
+* **EMD** (optional, ``emd=True``; the auction solver by default): see
+  :func:`spodify.metrics.chamfer.pairwise_emd`; MMD/COV/1-NNA
   are computed from the EMD matrices by the same rules. ``mmd_emd`` is unscaled.
 """
 
@@ -206,7 +207,8 @@ def generation_metrics(
     device: str | torch.device | None = None,
     progress: bool = True,
     emd: bool = False,
-    emd_method: Literal["exact", "sinkhorn"] = "exact",
+    emd_method: Literal["exact", "auction", "sinkhorn"] = "auction",
+    emd_eps: float = 1e-4,
     jsd_resolution: int = 28,
     dtype: torch.dtype = torch.float32,
     return_matrices: bool = False,
@@ -223,8 +225,11 @@ def generation_metrics(
             :func:`pairwise_chamfer` (the kdtree engine indexes each set once for all
             three matrices).
         progress: tqdm bars for the three distance matrices.
-        emd: also compute MMD/COV/1-NNA with EMD (slow: ~0.8 s per 2048-point pair
-            with ``emd_method="exact"``; ``"sinkhorn"`` is a biased approximation).
+        emd: also compute MMD/COV/1-NNA with EMD (off by default: far slower than
+            Chamfer per pair, see docs/performance.md). ``emd_method``: ``"auction"``
+            (default; at most ``emd_eps`` above the exact EMD), ``"exact"`` (scipy's
+            assignment) or ``"sinkhorn"`` (biased); see :func:`pairwise_emd`. The
+            auction runs on ``threads`` worker threads.
         jsd_resolution: JSD grid resolution.
         return_matrices: add ``"d_sr"``, ``"d_ss"``, ``"d_rr"`` (and ``*_emd``) arrays.
 
@@ -250,11 +255,14 @@ def generation_metrics(
     if return_matrices:
         out.update({"d_sr": d_sr, "d_ss": d_ss, "d_rr": d_rr})
     if emd:
-        e_sr = pairwise_emd(s, r, method=emd_method, progress=progress, desc="EMD samples x refs")
-        e_ss = pairwise_emd(s, method=emd_method, progress=progress, desc="EMD samples x samples")
-        e_rr = pairwise_emd(r, method=emd_method, progress=progress, desc="EMD refs x refs")
+        ekw = dict(method=emd_method, eps=emd_eps, threads=threads, progress=progress)
+        e_sr = pairwise_emd(s, r, desc="EMD samples x refs", **ekw)
+        e_ss = pairwise_emd(s, desc="EMD samples x samples", **ekw)
+        e_rr = pairwise_emd(r, desc="EMD refs x refs", **ekw)
         out.update(metrics_from_distances(e_ss, e_sr, e_rr, "emd", 1.0))
         out["emd_method"] = emd_method
+        if emd_method == "auction":
+            out["emd_eps"] = float(emd_eps)
         if return_matrices:
             out.update({"d_sr_emd": e_sr, "d_ss_emd": e_ss, "d_rr_emd": e_rr})
     return out
