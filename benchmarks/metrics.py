@@ -1,7 +1,7 @@
 """Pairwise Chamfer engines on the same clouds, and the paper's whole evaluation protocol.
 
     python benchmarks/metrics.py [--samples 500] [--train 1000] [--pairs 40] [--threads 1 2]
-                                 [--points 2048] [--no-protocol] [--no-progress]
+                                 [--points 2048] [--emd-pairs 2] [--no-protocol] [--no-progress]
 
 Clouds: ``2 * samples + train`` shapes (boxes, spheres, cylinders, capsules with random
 proportions and rotations, unit-cube normalised), ``points`` each.
@@ -18,7 +18,10 @@ proportions and rotations, unit-cube normalised), ``points`` each.
 2. Agreement of all of them with PointFlow's reference formulas (``distChamfer``:
    ``P = rx.t() + ry - 2 zz``, ``dl.mean(1) + dr.mean(1)``, here in float64) on the same
    pairs: max relative difference.
-3. The protocol (unless ``--no-protocol``): ``generation_metrics`` (1-NNA over the joint
+3. EMD (``--emd-pairs k``, 0 skips it): the auction (``pairwise_emd(method="auction")``,
+   eps 1e-3 and 1e-4) and scipy's exact assignment on the first ``k`` sample-reference
+   pairs, one thread: s per pair and the auction's excess over the exact value.
+4. The protocol (unless ``--no-protocol``): ``generation_metrics`` (1-NNA over the joint
    set: sample x reference, sample x sample, reference x reference; MMD, COV, JSD) and
    ``novelty`` against all ``train`` shapes, with the kdtree engine on the default
    threads; wall time, CPU time and the load average before and after.
@@ -34,7 +37,7 @@ import numpy as np
 import torch
 import trimesh
 
-from spodify.metrics import cloud_index, generation_metrics, meshes_to_pointclouds, novelty, pairwise_chamfer
+from spodify.metrics import cloud_index, generation_metrics, meshes_to_pointclouds, novelty, pairwise_chamfer, pairwise_emd
 from spodify.metrics.chamfer import default_threads
 
 
@@ -108,6 +111,7 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=40, help="per-pair timings on pairs x pairs")
     ap.add_argument("--points", type=int, default=2048)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--emd-pairs", type=int, default=2, help="EMD timings on this many pairs (0: none)")
     ap.add_argument("--no-protocol", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args()
@@ -146,6 +150,19 @@ def main() -> None:
             rel = float(np.max(np.abs(D / ref - 1.0)))
             print(f"{name:>28} {threads:>7} {1e3 * wall / pairs:>8.3f} {1e3 * cpu / pairs:>11.3f} {rel:>26.1e} {load():>14}", flush=True)
     torch.set_num_threads(1)
+    if args.emd_pairs > 0:
+        e = min(args.emd_pairs, k)
+        pairwise_emd(X[:1, :64], Y[:1, :64], method="auction", progress=False)  # compile
+        exact, t_ex, c_ex = timed(lambda: np.array([pairwise_emd(X[i : i + 1], Y[i : i + 1], progress=False)[0, 0]
+                                                    for i in range(e)]))
+        print(f"\nEMD, {e} pairs, {args.points} points, 1 thread")
+        print(f"{'scipy linear_sum_assignment (exact)':>36}: {t_ex / e:.2f} s/pair wall, {c_ex / e:.2f} s CPU; load {load()}")
+        for eps in (1e-3, 1e-4):
+            got, t_a, c_a = timed(lambda: np.array([pairwise_emd(X[i : i + 1], Y[i : i + 1], method="auction", eps=eps,
+                                                                 threads=1, progress=False)[0, 0] for i in range(e)]))
+            print(f"{f'auction eps={eps:g}':>36}: {t_a / e:.2f} s/pair wall, {c_a / e:.2f} s CPU, above exact by "
+                  f"{np.max(got / exact - 1):.1e} relative (bound eps / EMD = {eps / exact.min():.1e}); load {load()}",
+                  flush=True)
     if args.no_protocol:
         return
     n = args.samples
