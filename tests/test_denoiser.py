@@ -148,3 +148,17 @@ def test_normalizer_kinds_round_trip_and_their_statistics(kind):
         np.testing.assert_allclose(norm.scale, norm.scale[0])
     with pytest.raises(ValueError, match="alpha_normalization"):
         AlphaNormalizer.fit(alpha, kind="zscore")
+
+
+def test_denoiser_defaults_are_the_model_config_and_mlp_yaml():
+    import inspect
+
+    from omegaconf import OmegaConf
+
+    from spodify.config import ModelConfig
+
+    params = inspect.signature(MLPDenoiser).parameters
+    yaml = OmegaConf.to_container(OmegaConf.load("conf/model/mlp.yaml"))
+    for name, value in vars(ModelConfig()).items():
+        if name != "_target_":
+            assert params[name].default == value == yaml[name], name

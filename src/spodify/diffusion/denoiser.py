@@ -20,6 +20,10 @@ import torch
 import torch.nn.functional as Fn
 from torch import Tensor, nn
 
+from spodify.config import ModelConfig
+
+_DEFAULT = ModelConfig()  # the defaults live in one place: config.ModelConfig (conf/model/mlp.yaml mirrors it)
+
 
 class FourierFeatures(nn.Module):
     """Random Fourier features of a scalar: [cos 2π f c, sin 2π f c], f ~ N(0, scale²). (B,) → (B, n)."""
@@ -75,13 +79,13 @@ class MLPDenoiser(nn.Module):
     def __init__(
         self,
         d: int,
-        width: int = 1024,
-        depth: int = 4,
-        emb_dim: int = 256,
-        dropout: float = 0.0,
-        mlp_ratio: float = 1.0,
-        embedding: str = "fourier",
-        fourier_scale: float = 1.0,
+        width: int = _DEFAULT.width,
+        depth: int = _DEFAULT.depth,
+        emb_dim: int = _DEFAULT.emb_dim,
+        dropout: float = _DEFAULT.dropout,
+        mlp_ratio: float = _DEFAULT.mlp_ratio,
+        embedding: str = _DEFAULT.embedding,
+        fourier_scale: float = _DEFAULT.fourier_scale,
     ) -> None:
         super().__init__()
         self.d, self.width, self.depth = d, width, depth
