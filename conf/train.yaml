@@ -54,7 +54,7 @@ trainer:                 # keyword arguments of lightning.Trainer (others: +trai
   strategy: auto
   num_nodes: 1
   precision: 32-true
-  max_steps: 40000       # the paper: 100k; 40k trains the default in 28-45 min on our 2-core CPU (docs/generator.md)
+  max_steps: 40000       # the paper: 100k; 40k trains the default in 28-45 min on our 2-core CPU (docs/results.md: 43.6 min at one thread measured, 28 min at two extrapolated)
   max_epochs: -1
   max_time: null
   val_check_interval: 2000   # in optimiser steps (check_val_every_n_epoch is null)
