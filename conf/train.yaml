@@ -27,6 +27,7 @@ optim:
   weight_decay: 0.0
   betas: [0.9, 0.999]
   warmup_steps: 0
+  decay_steps: 0         # linear decay to 0 over the last decay_steps of trainer.max_steps (warmup-stable-decay)
   grad_clip: 1.0         # global norm; folded into fused AdamW
   fused: true
 

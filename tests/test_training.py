@@ -262,3 +262,38 @@ def test_grad_clip_folded_into_fused_adamw_matches_clip_grad_norm():
             opt.step()
     for a, b in zip(nets[0].parameters(), nets[1].parameters()):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_lr_factor_warmup_stable_decay():
+    from spodify.training.module import lr_factor
+
+    assert [lr_factor(s, 100) for s in (0, 50, 99)] == [1.0, 1.0, 1.0]  # constant by default
+    assert lr_factor(0, 100, warmup_steps=4) == pytest.approx(0.25) and lr_factor(3, 100, warmup_steps=4) == 1.0
+    # decay over the last 20 of 100 steps: 1 up to step 80, then (100 - step) / 20, 0 at max_steps
+    assert lr_factor(79, 100, decay_steps=20) == 1.0 and lr_factor(80, 100, decay_steps=20) == 1.0
+    assert lr_factor(90, 100, decay_steps=20) == pytest.approx(0.5) and lr_factor(99, 100, decay_steps=20) == pytest.approx(0.05)
+    assert lr_factor(100, 100, decay_steps=20) == 0.0
+    assert lr_factor(0, 10, warmup_steps=5, decay_steps=20) == pytest.approx(0.2 * 0.5)  # both multiply
+
+
+def test_decay_schedule_follows_the_global_step_across_a_resume(art, tmp_path):
+    """A run trained at constant LR and resumed with optim.decay_steps decays over the last
+    steps of the new max_steps (the schedule reads the trainer's step, not its own counter)."""
+    import lightning.pytorch as pl
+
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 30}), run_dir=tmp_path)  # constant LR, no scheduler saved
+    cfg = tiny_cfg(art.root, **{"trainer.max_steps": 50, "optim.decay_steps": 10, "ckpt_path": "last"})
+    dm, module, trainer = build(cfg, tmp_path)
+    lrs: dict[int, float] = {}
+
+    class LR(pl.Callback):
+        def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+            lrs[trainer.global_step] = trainer.optimizers[0].param_groups[0]["lr"]
+
+    trainer.callbacks.append(LR())
+    trainer.fit(module, datamodule=dm, ckpt_path=resolve_ckpt_path("last", tmp_path))
+    lr = cfg.optim.lr
+    assert sorted(lrs)[0] == 30 and sorted(lrs)[-1] == 49
+    for step in range(30, 50):
+        assert lrs[step] == pytest.approx(lr * min(1.0, (50 - step) / 10)), step
+    assert lrs[49] == pytest.approx(lr * 0.1)

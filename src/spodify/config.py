@@ -129,6 +129,7 @@ class OptimConfig:
     weight_decay: float = 0.0
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
     warmup_steps: int = 0
+    decay_steps: int = 0  # linear decay to 0 over the last decay_steps of trainer.max_steps (0: constant)
     grad_clip: float = 1.0
     fused: bool = True
 
@@ -410,6 +411,7 @@ def _check_train(c: _Checks) -> None:
     c.number("optim.lr", 0.0, lo_open=True)
     c.number("optim.weight_decay", 0.0)
     c.number("optim.warmup_steps", 0, integer=True)
+    c.number("optim.decay_steps", 0, integer=True)
     c.number("optim.grad_clip", 0.0, optional=True)
     c.number("ema.decay", 0.0, 1.0, hi_open=True)
     c.number("ema.update_every", 1, integer=True)

@@ -41,6 +41,16 @@ from spodify.diffusion.loss import SpoDifyLoss
 from spodify.diffusion.normalize import AlphaNormalizer
 
 
+def lr_factor(step: int, max_steps: int, warmup_steps: int = 0, decay_steps: int = 0) -> float:
+    """Learning-rate multiplier at optimiser step ``step`` (0-based): linear warm-up over the
+    first ``warmup_steps``, constant, then linear decay to 0 over the last ``decay_steps`` of
+    ``max_steps`` (warmup-stable-decay; ``decay_steps = 0``: constant to the end)."""
+    f = min(1.0, (step + 1) / warmup_steps) if warmup_steps > 0 else 1.0
+    if decay_steps > 0 and max_steps > 0:
+        f *= min(1.0, max(0.0, (max_steps - step) / decay_steps))
+    return f
+
+
 def sigma_bin_edges(P_mean: float, P_std: float, bins: int) -> Tensor:
     """Inner edges of `bins` equal-probability bins of ln σ ~ N(P_mean, P_std²): (bins − 1,)."""
     nd = NormalDist(P_mean, P_std)
@@ -187,9 +197,15 @@ class SpoDifyModule(pl.LightningModule):
         opt = torch.optim.AdamW(
             self.net.parameters(), lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay, fused=fused or None
         )
-        if o.warmup_steps and o.warmup_steps > 0:
-            warm = int(o.warmup_steps)
-            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: min(1.0, (step + 1) / warm))
+        warm, decay = int(o.warmup_steps or 0), int(getattr(o, "decay_steps", 0) or 0)
+        if warm > 0 or decay > 0:
+            max_steps = int(self.trainer.max_steps) if self._trainer is not None else 0
+            if decay > 0 and max_steps <= 0:
+                raise ValueError("optim.decay_steps needs trainer.max_steps > 0 (the decay ends at max_steps)")
+            # the trainer's global step, not the scheduler's own counter: a run resumed from a
+            # checkpoint saved without this schedule still decays at the right steps
+            step_of = (lambda _: int(self.trainer.global_step)) if self._trainer is not None else (lambda n: n)
+            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda n: lr_factor(step_of(n), max_steps, warm, decay))
             return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
         return opt
 
@@ -422,4 +438,4 @@ def load_module(ckpt_path: str | Path, device: str | torch.device = "cpu") -> Sp
     return module.to(device).eval()
 
 
-__all__ = ["SpoDifyModule", "check_artifact_hash", "load_module", "sigma_bin_edges", "CHECKPOINT_KEY"]
+__all__ = ["SpoDifyModule", "check_artifact_hash", "load_module", "lr_factor", "sigma_bin_edges", "CHECKPOINT_KEY"]
