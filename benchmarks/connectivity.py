@@ -1,0 +1,131 @@
+"""Connectivity of a trained run's samples: sampler settings, feature truncation, and ceilings.
+
+Scores the single-component share (`spodify.metrics.mesh_quality`) of ``--samples`` samples of
+one checkpoint — cheap (no Chamfer), so it is the quick read on the one target Chamfer metrics
+do not see: shapes that decode in one piece. Three tables, each optional:
+
+* ``--sampler``: the run's sampler against other settings (steps, churn, σ_min, ρ, latent
+  temperature); each setting is a JSON object of `spodify.diffusion.sampling.sample` keywords
+  plus ``temperature`` (latents × t).
+* ``--truncate K …``: samples and the oracle decoded from their first K features (the rest
+  set to the training mean): where in the spectrum the breaks are.
+* ``--ceilings``: the same share for rows that are not generated — the basis's fit rows,
+  projected training rows, held-out chairs projected onto the basis, and the oracle with
+  Gaussian noise of a given size per feature in α̂.
+
+    python benchmarks/connectivity.py outputs/train/<run> --sampler --truncate 512 256 192 --ceilings
+    python benchmarks/connectivity.py <run> --sampler-settings '{"num_steps": 32}' '{"S_churn": 40, "S_min": 0.05, "S_max": 50, "S_noise": 1.003}'
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+from spodify.diffusion.generator import Generator, last_checkpoint
+from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.decode import SpectralDecoder
+from spodify.metrics.mesh_quality import mesh_quality
+
+DEFAULT_SETTINGS = [
+    {},
+    {"num_steps": 32},
+    {"num_steps": 128},
+    {"num_steps": 256},
+    {"S_churn": 10, "S_min": 0.05, "S_max": 50, "S_noise": 1.003},
+    {"S_churn": 40, "S_min": 0.05, "S_max": 50, "S_noise": 1.003},
+    {"sigma_min": 0.0005},
+    {"rho": 7.0},
+    {"temperature": 0.9},
+    {"temperature": 0.8},
+]
+
+
+def score(decoder: SpectralDecoder, alpha: np.ndarray) -> dict:
+    """Single-component %, mean components and with-floaters % of the decoded rows (B, d)."""
+    q = mesh_quality(decoder.meshes(alpha))
+    return {"single %": q["single_component"], "components": q["mean_components"], "floaters %": q["with_floaters"]}
+
+
+def std_ratio(alpha: np.ndarray, train: np.ndarray) -> str:
+    """Samples' per-feature std over the training rows', averaged over features 1–32, 33–256, 257–d."""
+    r = alpha.std(0) / np.maximum(train.std(0), 1e-12)
+    return " / ".join(f"{r[a:b].mean():.2f}" for a, b in ((0, 32), (32, 256), (256, len(r))) if b > a and a < len(r))
+
+
+def table(title: str, header: list[str], rows: list[list]) -> None:
+    print(f"\n{title}\n| " + " | ".join(header) + " |\n|" + "---|" * len(header))
+    for r in rows:
+        print("| " + " | ".join(f"{v:.2f}" if isinstance(v, float) else str(v) for v in r) + " |", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run_dir", help="a training run directory (its checkpoints/last.ckpt is used)")
+    ap.add_argument("--samples", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--sampler", action="store_true", help="the default sweep of sampler settings")
+    ap.add_argument("--sampler-settings", nargs="*", default=None, help="JSON objects instead of the default sweep")
+    ap.add_argument("--truncate", nargs="*", type=int, default=[], help="decode from the first K features")
+    ap.add_argument("--ceilings", action="store_true")
+    ap.add_argument("--noise", nargs="*", type=float, default=[0.02, 0.05, 0.1, 0.2], help="per-feature noise in α̂ for --ceilings")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+
+    gen = Generator.from_checkpoint(last_checkpoint(args.run_dir), device="cpu")
+    art = SpectralArtifact.load(gen.info["artifact_dir"])
+    dec = SpectralDecoder(art, gen.d)
+    train, _ = art.training_rows(gen.d, include_projected=gen.trains_on_projected)
+    rng = np.random.default_rng(args.seed)
+    oracle = train[rng.choice(len(train), min(args.samples, len(train)), replace=False)]
+    latents = torch.randn(args.samples, gen.d, generator=torch.Generator().manual_seed(args.seed))
+    print(f"run {args.run_dir}: d = {gen.d}, {len(train)} training rows, {args.samples} samples, sampler {gen.sampler}")
+
+    settings = [json.loads(s) for s in args.sampler_settings] if args.sampler_settings else (DEFAULT_SETTINGS if args.sampler else [])
+    rows = []
+    for s in settings:
+        t0 = time.perf_counter()
+        kw = dict(s)
+        temperature = float(kw.pop("temperature", 1.0))
+        if kw.get("S_churn"):
+            kw["generator"] = torch.Generator().manual_seed(args.seed + 1)
+        a = gen.sample_alpha(latents * temperature, **kw)
+        q = score(dec, a)
+        rows.append([json.dumps(s) if s else "the run's sampler", q["single %"], q["components"], q["floaters %"], std_ratio(a, train),
+                     f"{time.perf_counter() - t0:.0f}"])
+    if rows:
+        table("sampler settings", ["setting", "single %", "components", "floaters %", "std ratio (1-32 / 33-256 / 257-d)", "s"], rows)
+
+    if args.truncate or args.ceilings:
+        samples = gen.sample_alpha(latents)
+    if args.truncate:
+        mean = train.mean(0)
+        rows = []
+        for k in args.truncate:
+            k = max(1, min(k, gen.d))
+            cut = lambda x: np.concatenate([x[:, :k], np.broadcast_to(mean[k:], (len(x), gen.d - k))], axis=1)  # noqa: E731
+            rows.append([k, score(dec, cut(samples))["single %"], score(dec, cut(oracle))["single %"]])
+        table("decoded from the first K features (the rest = training mean)", ["K", "samples single %", "oracle single %"], rows)
+
+    if args.ceilings:
+        n = args.samples
+        nh = art.num_heldout
+        rows = [["samples", *score(dec, samples).values()], ["oracle (random training rows)", *score(dec, oracle).values()],
+                ["fit rows (in the SVD)", *score(dec, art.features[:n, : gen.d]).values()]]
+        projected = art.heldout_features[nh : nh + n, : gen.d]
+        if len(projected):
+            rows.append(["projected training rows (not in the SVD)", *score(dec, projected).values()])
+        rows.append(["held-out shapes projected onto the basis", *score(dec, art.heldout_features[: min(n, nh), : gen.d]).values()])
+        y = gen.normalizer.normalize(oracle)
+        for s in args.noise:
+            rows.append([f"oracle + N(0, {s}²) per feature in α̂", *score(dec, gen.normalizer.denormalize(y + s * rng.standard_normal(y.shape))).values()])
+        table("ceilings: rows that are not generated", ["rows", "single %", "components", "floaters %"], rows)
+
+
+if __name__ == "__main__":
+    main()
