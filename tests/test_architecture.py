@@ -20,19 +20,21 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "spodify"
 
 # Which spodify layers each layer may import (besides itself). Keep in step with docs/architecture.md.
 _BASE = {"io", "config"}
+_TORCH = _BASE | {"device"}  # the torch layers share spodify.device
 ALLOWED: dict[str, set[str]] = {
     "io": set(),
     "config": {"io"},
+    "device": set(),
     "data": _BASE,
     "encoder": _BASE | {"data"},
     "testing": _BASE | {"data", "encoder"},
-    "metrics": _BASE | {"data"},
-    "selection": _BASE | {"data", "encoder", "metrics"},
-    "diffusion": _BASE,
+    "metrics": _TORCH | {"data"},
+    "selection": _TORCH | {"data", "encoder", "metrics"},
+    "diffusion": _TORCH,
     "baselines": _BASE,
-    "viz": _BASE | {"data", "encoder", "metrics", "selection"},
-    "pipeline": _BASE | {"data", "encoder", "metrics", "selection", "diffusion", "baselines", "viz"},
-    "training": _BASE | {"data", "encoder", "metrics", "selection", "diffusion", "baselines", "viz", "pipeline"},
+    "viz": _TORCH | {"data", "encoder", "metrics", "selection"},
+    "pipeline": _TORCH | {"data", "encoder", "metrics", "selection", "diffusion", "baselines", "viz"},
+    "training": _TORCH | {"data", "encoder", "metrics", "selection", "diffusion", "baselines", "viz", "pipeline"},
     "__init__": set(),
 }
 
@@ -45,7 +47,7 @@ FRAMEWORKS: dict[str, set[str]] = {
     "pyvista": {"viz"},
     "vtk": {"viz"},
     "PIL": {"viz"},
-    "torch": {"metrics", "diffusion", "viz", "pipeline", "training"},
+    "torch": {"device", "metrics", "diffusion", "viz", "pipeline", "training"},
 }
 # Named exceptions, each with its reason.
 EXCEPTIONS: dict[tuple[str, str], str] = {

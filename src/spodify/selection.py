@@ -143,7 +143,7 @@ def chamfer_matrix(
     only, its right part as a rectangle: N(N−1)/2 pairs in all, no pair twice.
     """
     from spodify.metrics import cloud_index, pairwise_chamfer
-    from spodify.metrics.chamfer import resolve_device
+    from spodify.device import resolve_device
 
     n = len(keys)
     if not callable(clouds):

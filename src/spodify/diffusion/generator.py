@@ -20,19 +20,13 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from spodify.device import resolve_device
 from spodify.diffusion.edm import EDMPrecond
 from spodify.diffusion.normalize import AlphaNormalizer
 from spodify.diffusion.sampling import invert, sample
 
 CHECKPOINT_KEY = "spodify"
 SAMPLER_KEYS = ("num_steps", "sigma_min", "sigma_max", "rho", "S_churn", "S_min", "S_max", "S_noise")
-
-
-def resolve_device(device: str | torch.device | None = "auto") -> torch.device:
-    """"auto" (or None): CUDA when available, else the CPU; otherwise torch.device(device)."""
-    if device is None or (isinstance(device, str) and device == "auto"):
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
 
 
 def build_network(model_cfg: dict, d: int) -> nn.Module:
@@ -153,4 +147,4 @@ class Generator:
         return invert(self.net, y, progress=progress, **kw).cpu()
 
 
-__all__ = ["Generator", "CHECKPOINT_KEY", "build_network", "check_artifact_hash", "last_checkpoint", "load_checkpoint", "resolve_device", "sampler_kwargs"]
+__all__ = ["Generator", "CHECKPOINT_KEY", "build_network", "check_artifact_hash", "last_checkpoint", "load_checkpoint", "sampler_kwargs"]

@@ -62,16 +62,11 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-__all__ = ["CloudIndex", "chamfer_distance", "cloud_index", "default_threads", "pairwise_chamfer", "pairwise_emd", "resolve_device"]
+from spodify.device import resolve_device
+
+__all__ = ["CloudIndex", "chamfer_distance", "cloud_index", "default_threads", "pairwise_chamfer", "pairwise_emd"]
 
 ArrayLike = np.ndarray | torch.Tensor
-
-
-def resolve_device(device: str | torch.device | None) -> torch.device:
-    """``None`` -> CUDA if available, else CPU; anything else -> ``torch.device(device)``."""
-    if device is None:
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
 
 
 def _as_clouds(x: ArrayLike, name: str) -> torch.Tensor:

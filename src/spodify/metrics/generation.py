@@ -55,7 +55,9 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.stats import entropy
 
-from .chamfer import ArrayLike, _as_clouds, cloud_index, pairwise_chamfer, pairwise_emd, resolve_device
+from spodify.device import resolve_device
+
+from .chamfer import ArrayLike, _as_clouds, cloud_index, pairwise_chamfer, pairwise_emd
 
 __all__ = [
     "mmd_cov",
