@@ -402,15 +402,17 @@ def pairwise_chamfer(
 
 
 def chamfer_distance(a: ArrayLike, b: ArrayLike, dtype: torch.dtype = torch.float64) -> float:
-    """CD between two clouds ``a (P, 3)`` and ``b (Q, 3)``, on CPU, float64 by default.
+    """CD between two clouds ``a (P, 3)`` and ``b (Q, 3)``: the kdtree engine on one pair, float64 by default.
+
+    Exact nearest neighbours, so any P and Q (100 000 surface samples per mesh in
+    ``generate.py mode=reconstruct``) cost about a second, not P x Q distances.
 
     Returns:
         The Chamfer distance in squared length units.
     """
-    ta = _as_clouds(torch.as_tensor(a)[None], "a").to(dtype)
-    tb = _as_clouds(torch.as_tensor(b)[None], "b").to(dtype)
-    with torch.inference_mode():
-        return float(_chamfer_batch(ta, tb, chunk=max(1, 2**20 // tb.shape[1]))[0])
+    x = _as_clouds(torch.as_tensor(np.asarray(a))[None], "a")
+    y = _as_clouds(torch.as_tensor(np.asarray(b))[None], "b")
+    return float(pairwise_chamfer(x, y, engine="kdtree", threads=1, progress=False, dtype=dtype)[0, 0])
 
 
 def _emd_pair(a: np.ndarray, b: np.ndarray, method: str) -> float:

@@ -5,8 +5,9 @@ projection for held-out shapes and `inputs=`) → first d features → mesh, and
 compared with its source in the normalised frame:
 
   chamfer   PointFlow's definition (mean squared nearest-neighbour distance both
-            ways, summed) on `n_points` area-uniform surface samples, after scaling
-            both meshes by 1/(1 − 2·pad) so that the source spans the unit box
+            ways, summed; `spodify.metrics.chamfer_distance`) on `n_points` area-uniform
+            surface samples, after scaling both meshes by 1/(1 − 2·pad) so that the
+            source spans the unit box
   iou       volumetric IoU of the two insides (winding number > ½) on 32 768
             uniform points in the cube
 """
@@ -19,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from spodify.data.meshio import MeshError, save_mesh
@@ -31,16 +31,10 @@ from spodify.encoder.normalize import normalization_transform
 from spodify.encoder.sdf import winding_number
 from spodify.encoder.artifact import SpectralArtifact
 from spodify.encoder.basis import project
+from spodify.metrics.chamfer import chamfer_distance
 from spodify.io import atomic_write_json
 
 log = logging.getLogger(__name__)
-
-
-def chamfer_pointflow(a: np.ndarray, b: np.ndarray) -> float:
-    """mean_a min_b ‖a − b‖² + mean_b min_a ‖a − b‖² for clouds (P, 3), (Q, 3)."""
-    da, _ = cKDTree(b).query(a)
-    db, _ = cKDTree(a).query(b)
-    return float(np.mean(da**2) + np.mean(db**2))
 
 
 def compare_meshes(
@@ -57,7 +51,7 @@ def compare_meshes(
     ib = winding_number(recon.vertices, recon.faces, q) > 0.5
     union = np.logical_or(ia, ib).sum()
     iou = float(np.logical_and(ia, ib).sum() / union) if union else 0.0
-    return {"chamfer": chamfer_pointflow(pa, pb), "iou": iou, "empty": False}
+    return {"chamfer": chamfer_distance(pa, pb), "iou": iou, "empty": False}
 
 
 def _input_sources(inputs: str) -> list[ShapeSource]:
