@@ -53,7 +53,6 @@ FRAMEWORKS: dict[str, set[str]] = {
 EXCEPTIONS: dict[tuple[str, str], str] = {
     ("spodify.encoder.decode", "torch"): "the batched inverse DWT and α V_dᵀ run in torch, on a GPU when there is one",
     ("spodify.encoder.wavelet", "torch"): "idwt_lowpass_torch, the decoder's inverse (imported inside that function)",
-    ("spodify.metrics.generation", "matplotlib"): "novelty_histogram draws its PNG; to move to viz/ with the next metrics change",
 }
 
 

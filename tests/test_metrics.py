@@ -7,8 +7,6 @@ conventions (orientation of the matrices, self-exclusion, grid, log base).
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 import torch
@@ -26,7 +24,6 @@ from spodify.metrics import (
     normalize_unit_cube,
     normalize_unit_sphere,
     novelty,
-    novelty_histogram,
     occupancy_grid,
     one_nn_accuracy,
     pairwise_chamfer,
@@ -305,7 +302,7 @@ def test_generation_metrics_with_emd_small_sets():
 
 
 # ----------------------------------------------------------------------------- novelty
-def test_novelty_finds_copied_training_shape(tmp_path):
+def test_novelty_finds_copied_training_shape():
     rng = np.random.default_rng(14)
     T = rand_clouds(rng, 6, 128)
     samples = np.stack([T[4][rng.permutation(128)], T[1] + np.float32(0.05)])
@@ -313,9 +310,6 @@ def test_novelty_finds_copied_training_shape(tmp_path):
     assert list(nov["indices"]) == [4, 1]
     assert nov["distances"][0] < 1e-7
     assert nov["distances"][1] == pytest.approx(cd_ref(samples[1], T[1]), rel=1e-4)
-    out = novelty_histogram(nov["distances"], tmp_path / "sub" / "novelty.png")
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert os.listdir(out.parent) == ["novelty.png"]  # no temp file left behind
 
 
 # ----------------------------------------------------------------------------- mesh quality

@@ -154,3 +154,19 @@ def test_tsne_rows_keep_every_fit_row_and_subsample_the_projected(artifact):
     (idx, label, _), = groups  # this artifact projects only its held-out shapes
     assert label.startswith("held out") and list(idx) == [0]
     assert any(np.array_equal(rows[n_fit], p) for p in artifact.heldout_features)
+
+
+def test_novelty_histogram_is_drawn_by_viz_whole_or_absent(tmp_path):
+    """The picture of spodify.metrics.novelty's numbers lives in viz (metrics draws nothing)."""
+    import spodify.metrics as metrics
+    from spodify.viz.novelty import novelty_histogram
+
+    assert not hasattr(metrics, "novelty_histogram")
+    rng = np.random.default_rng(0)
+    out = novelty_histogram(rng.random(30), tmp_path / "sub" / "novelty.png", reference_distances=rng.random(12))
+    assert out == tmp_path / "sub" / "novelty.png" and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in out.parent.iterdir()] == ["novelty.png"]  # no temporary file left behind
+    assert matplotlib.image.imread(out).shape[:2] == (480, 720)  # 6 x 4 inches at 120 dpi
+    with pytest.raises(ValueError, match="non-empty finite"):
+        novelty_histogram(np.array([np.nan]), tmp_path / "bad.png")
+    assert not (tmp_path / "bad.png").exists()

@@ -46,8 +46,6 @@ Notation: ``N`` samples ``S``, ``M`` references ``R``, ``P`` points per cloud,
 from __future__ import annotations
 
 import os
-import tempfile
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -68,7 +66,6 @@ __all__ = [
     "jsd_between_point_cloud_sets",
     "generation_metrics",
     "novelty",
-    "novelty_histogram",
 ]
 
 
@@ -307,65 +304,3 @@ def novelty(
                          desc="CD samples x train")
     idx = d.argmin(axis=1).astype(np.int64)
     return {"distances": d[np.arange(len(d)), idx], "indices": idx}
-
-
-def novelty_histogram(
-    distances: ArrayLike,
-    path: str | os.PathLike[str],
-    bins: int = 50,
-    title: str = "Shape novelty",
-    xlabel: str = "Chamfer distance to the nearest training shape",
-    reference_distances: ArrayLike | None = None,
-) -> Path:
-    """Write a PNG histogram of novelty distances, atomically (temp file + rename).
-
-    Uses matplotlib's Agg canvas directly (no pyplot, no global backend change).
-
-    Args:
-        distances: ``(N,)`` CD values.
-        path: output ``.png`` path; its folder is created if missing.
-        reference_distances: the same distances for held-out real shapes, drawn beside the
-            samples' (a copying generator sits left of them, a shape-breaking one right).
-
-    Returns:
-        The written path.
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    d = np.asarray(distances, dtype=np.float64).ravel()
-    if d.size == 0 or not np.all(np.isfinite(d)):
-        raise ValueError("distances must be a non-empty finite array")
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig = Figure(figsize=(6, 4), dpi=120)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    if reference_distances is None:
-        ax.hist(d, bins=bins, color="#d9622b", edgecolor="white")
-        ax.set_ylabel("number of samples")
-        ax.set_title(f"{title} (n = {d.size}, median = {np.median(d):.3g})")
-    else:
-        r = np.asarray(reference_distances, dtype=np.float64).ravel()
-        edges = np.histogram_bin_edges(np.concatenate([d, r]), bins=bins)
-        ax.hist(d, bins=edges, color="#d9622b", alpha=0.65, density=True, label=f"samples (median {np.median(d):.3g})")
-        ax.hist(r, bins=edges, color="#2b7bd9", alpha=0.55, density=True, label=f"held-out shapes (median {np.median(r):.3g})")
-        for v, c in ((np.median(d), "#d9622b"), (np.median(r), "#2b7bd9")):
-            ax.axvline(v, color=c, linestyle="--", linewidth=1)
-        ax.set_ylabel("density")
-        ax.legend()
-        ax.set_title(f"{title} (n = {d.size} samples, {r.size} held-out)")
-    ax.set_xlabel(xlabel)
-    fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return out

@@ -28,7 +28,7 @@ import yaml
 from tqdm.auto import tqdm
 
 from spodify.data.meshio import MESH_SUFFIXES, MeshError, load_mesh
-from spodify.io import atomic_write_json
+from spodify.io import atomic_write_json, atomic_write_text
 
 METRIC_COLUMNS = ("mmd_cd", "cov_cd", "nna_cd", "jsd")
 QUALITY_COLUMNS = (*METRIC_COLUMNS, "novelty_median", "heldout_novelty_median", "single_component", "watertight", "mean_components", "with_floaters")
@@ -126,7 +126,7 @@ def evaluate_sets(
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """All metrics between two mesh sets; writes metrics.{json,csv,md} and plots to out_dir."""
-    from spodify.metrics import generation_metrics, mesh_quality, novelty, novelty_histogram
+    from spodify.metrics import generation_metrics, mesh_quality, novelty
 
     cfg = cfg or EvaluateConfig()
     out_dir = Path(out_dir)
@@ -154,7 +154,7 @@ def evaluate_sets(
         d_ref = novelty(r_pc, t_pc, device=device, progress=cfg.progress, **chamfer)["distances"]
         result["heldout_novelty_median"] = float(np.median(d_ref))
         result["novelty_ratio"] = result["novelty_median"] / result["heldout_novelty_median"] if result["heldout_novelty_median"] > 0 else float("nan")
-        novelty_histogram(d, out_dir / "novelty.png", reference_distances=d_ref)
+        _novelty_picture(d, d_ref, out_dir / "novelty.png")
         _novelty_pairs(samples, train, s_keep, nov, out_dir / "novelty_pairs.png")
         atomic_write_json(out_dir / "novelty.json", {"distances": d.tolist(), "nearest_train": nov["indices"].tolist(), "heldout_distances": d_ref.tolist()})
     result["protocol"] = {"n_points": cfg.n_points, "normalization": cfg.normalization, "seed": cfg.seed, "chamfer": "PointFlow (squared NN distances, both ways, summed)"}
@@ -164,6 +164,16 @@ def evaluate_sets(
     atomic_write_json(out_dir / "metrics.json", result)
     write_table([result], out_dir / "metrics", columns=[c for c in QUALITY_COLUMNS if c in result])
     return result
+
+
+def _novelty_picture(distances: np.ndarray, heldout_distances: np.ndarray, path: Path) -> None:
+    """novelty.png (spodify.viz.novelty); a picture that cannot be drawn is reported, never raised."""
+    from spodify.viz.novelty import novelty_histogram
+
+    try:
+        novelty_histogram(distances, path, reference_distances=heldout_distances)
+    except Exception as exc:  # noqa: BLE001 — the numbers are in metrics.json whatever the picture does
+        print(f"[evaluate] no novelty histogram: {type(exc).__name__}: {exc}")
 
 
 def _novelty_pairs(samples, train, s_keep, nov, path: Path, k: int = 4) -> None:
@@ -196,16 +206,13 @@ def write_table(rows: list[dict], stem: Path, columns: Sequence[str], keys: Sequ
     for r in rows:
         md.write("| " + " | ".join(_fmt(r.get(c, "")) for c in cols) + " |\n")
     text = md.getvalue()
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    (stem.with_suffix(".md.tmp")).write_text(text)
-    (stem.with_suffix(".md.tmp")).replace(stem.with_suffix(".md"))
+    atomic_write_text(stem.with_suffix(".md"), text)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
     w.writeheader()
     for r in rows:
         w.writerow({c: r.get(c, "") for c in cols})
-    (stem.with_suffix(".csv.tmp")).write_text(buf.getvalue())
-    (stem.with_suffix(".csv.tmp")).replace(stem.with_suffix(".csv"))
+    atomic_write_text(stem.with_suffix(".csv"), buf.getvalue())
     return text
 
 

@@ -18,6 +18,7 @@ from tqdm.auto import tqdm
 from spodify.io import atomic_path
 from spodify.encoder.artifact import SpectralArtifact
 from spodify.encoder.basis import truncation_errors
+from spodify.viz.figures import new_figure, save_png
 
 
 def truncation_grid(rank: int) -> list[int]:
@@ -85,12 +86,8 @@ def write_diagnostics(artifact: SpectralArtifact, X, progress: bool = True, linf
 
 
 def _plot(root: Path, sigma, total, ds, tail, linf) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig = new_figure((10, 3.6))
+    axes = fig.subplots(1, 2)
     i = np.arange(1, len(sigma) + 1)
     axes[0].semilogy(i, sigma, lw=1.2)
     axes[0].set_xlabel("index i")
@@ -104,8 +101,4 @@ def _plot(root: Path, sigma, total, ds, tail, linf) -> Path:
     axes[1].set_ylabel("coefficient error")
     axes[1].legend()
     fig.tight_layout()
-    out = root / "spectrum.png"
-    with atomic_path(out, ".png") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    return out
+    return save_png(fig, root / "spectrum.png", dpi=110)

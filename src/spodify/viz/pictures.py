@@ -41,8 +41,8 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from spodify.io import atomic_path
 from spodify.encoder.artifact import SpectralArtifact
+from spodify.viz.figures import new_figure, save_png
 
 log = logging.getLogger(__name__)
 
@@ -62,23 +62,6 @@ __all__ = [
 
 FIT_STYLE = dict(marker="*", s=70, color="tab:blue", edgecolor="none", label="fit (α = UΣ)")
 PROJ_STYLE = dict(marker="o", s=22, color="tab:red", edgecolor="none", alpha=0.75)
-
-
-def _save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
-    """Write a matplotlib Figure as PNG atomically (`spodify.io.atomic_path`)."""
-    path = Path(path)
-    with atomic_path(path, ".png") as tmp:
-        fig.savefig(tmp, dpi=dpi, format="png")
-    return path
-
-
-def _figure(figsize):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=figsize)
-    FigureCanvasAgg(fig)
-    return fig
 
 
 # --------------------------------------------------------------------------- #
@@ -223,14 +206,14 @@ def _scatter_groups(ax, fit2: np.ndarray, proj2: np.ndarray, groups) -> None:
 def plot_alpha_pca(artifact: SpectralArtifact, path: str | Path) -> Path:
     """alpha_pca.png: the paper's PCA figure (fit: blue stars, projected: red)."""
     fit2, proj2, ratio = alpha_pca(artifact.features, artifact.heldout_features)
-    fig = _figure((6.0, 5.0))
+    fig = new_figure((6.0, 5.0))
     ax = fig.add_subplot(1, 1, 1)
     _scatter_groups(ax, fit2, proj2, _projected_groups(artifact))
     ax.set_xlabel(f"PC 1 ({100 * ratio[0]:.1f} % of fit variance)")
     ax.set_ylabel(f"PC 2 ({100 * ratio[1]:.1f} %)" if len(ratio) > 1 else "PC 2")
     ax.set_title(f"PCA of α (rank {artifact.rank}); PCA fitted on the fit shapes only", fontsize=9)
     fig.tight_layout()
-    return _save_figure(fig, path)
+    return save_png(fig, path)
 
 
 def tsne_perplexity(n: int) -> float:
@@ -263,7 +246,7 @@ def plot_alpha_tsne(artifact: SpectralArtifact, path: str | Path, seed: int = 0,
         return None
     perp = tsne_perplexity(len(allx))
     Y = TSNE(n_components=2, perplexity=perp, init="pca", random_state=seed).fit_transform(allx)
-    fig = _figure((6.0, 5.0))
+    fig = new_figure((6.0, 5.0))
     ax = fig.add_subplot(1, 1, 1)
     _scatter_groups(ax, Y[:n_fit], Y[n_fit:], groups)
     shown = f"{len(allx)} shapes" if len(allx) == total else f"a random {len(allx)} of {total} shapes, every fit row among them"
@@ -271,7 +254,7 @@ def plot_alpha_tsne(artifact: SpectralArtifact, path: str | Path, seed: int = 0,
     ax.set_xticks([])
     ax.set_yticks([])
     fig.tight_layout()
-    return _save_figure(fig, path)
+    return save_png(fig, path)
 
 
 # --------------------------------------------------------------------------- #
@@ -294,7 +277,7 @@ def plot_diffusion_map(
 
     cmap = colormaps["tab20" if ncl > 10 else "tab10"]
     colors = cmap(labels % cmap.N)
-    fig = _figure((6.0, 5.0))
+    fig = new_figure((6.0, 5.0))
     ax = fig.add_subplot(1, 1, 1)
     ax.scatter(Z[:, 0], y, c=colors, s=18, edgecolor="none", alpha=0.8)
     ax.scatter(Z[reps, 0], y[reps], c=colors[reps], s=160, marker="*", edgecolor="black", linewidth=0.7,
@@ -305,7 +288,7 @@ def plot_diffusion_map(
     ax.set_title(f"diffusion map of {len(Z)} candidates, {ncl} k-means clusters{lam}", fontsize=9)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    return _save_figure(fig, path)
+    return save_png(fig, path)
 
 
 # --------------------------------------------------------------------------- #
