@@ -77,8 +77,8 @@ def worker(spec: dict) -> dict:
     cfg.compile = spec.get("compile", False)
     cfg.monitor.preview_every_n_steps = 0
     warmup, steps = spec.get("warmup", 20), spec["steps"]
-    cfg.trainer = {"max_steps": warmup + steps, "limit_val_batches": 0, "enable_checkpointing": False,
-                   "enable_progress_bar": False, "accelerator": spec.get("accelerator", "auto")}
+    cfg.trainer.merge_with({"max_steps": warmup + steps, "limit_val_batches": 0, "enable_checkpointing": False,
+                    "enable_progress_bar": False, "accelerator": spec.get("accelerator", "auto")})
     times: dict[str, float] = {}
 
     class Timer(pl.Callback):

@@ -3,14 +3,16 @@ every bad choice or range fails before any work, naming the key and what is allo
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
 import trimesh
 from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
+from omegaconf import OmegaConf
 
-from spodify.config import ConfigError, register_configs, validate_config
+from spodify.config import ConfigError, TrainerConfig, check_group_overrides, register_configs, validate_config
 from spodify.data.sources import list_sources
 from spodify.pipeline.prepare import fit_rank_bound
 from spodify.pipeline.evaluate import EvaluateConfig
@@ -32,14 +34,37 @@ def test_defaults_are_valid(name):
 
 @pytest.mark.parametrize("experiment", sorted(p.stem for p in (Path(__file__).parents[1] / "conf" / "experiment").glob("*.yaml")))
 def test_experiments_are_valid(experiment):
-    validate_config(_compose("train", f"+experiment={experiment}"), "train")
+    validate_config(_compose("train", f"experiment={experiment}"), "train")
+
+
+def test_experiment_and_trainer_are_groups_of_the_defaults_list():
+    """experiment=… and trainer=… select without '+' (both are in train.yaml's defaults list)."""
+    plain = _compose("train", "experiment=paper_data")
+    assert _compose("train", "+experiment=[paper_data]") == plain  # the list form with '+' still composes
+    assert plain.data.num_shapes == 1000 and plain.train_rows == "fit"
+    with pytest.raises(Exception, match="Multiple values for experiment"):  # Hydra's refusal ...
+        _compose("train", "+experiment=paper_data")
+    with pytest.raises(SystemExit, match=r"drop the '\+': experiment=paper_data"):  # ... which train.py words plainly
+        check_group_overrides(["d=8", "+experiment=paper_data"])
+    with pytest.raises(SystemExit, match=r"drop the '\+': trainer=ddp"):
+        check_group_overrides(["+trainer=ddp"])
+    check_group_overrides(["+experiment=[paper_data,cpu_schedule]", "+trainer.detect_anomaly=true", "++d=4", "trainer=ddp"])
+
+    ddp, default = _compose("train", "trainer=ddp", "trainer.devices=4").trainer, _compose("train").trainer
+    assert (ddp.strategy, ddp.devices, default.strategy, default.devices) == ("ddp", 4, "auto", 1)
+    same = {k for k in default if k not in ("strategy", "devices")}
+    assert {k: ddp[k] for k in same} == {k: default[k] for k in same}  # ddp changes only what it names
+    assert OmegaConf.to_container(default) == asdict(TrainerConfig())  # the schema's values, nothing else
+    assert _compose("train", "+trainer.detect_anomaly=true").trainer.detect_anomaly is True  # any other Trainer argument
+    with pytest.raises(Exception, match="max_step"):  # a typo in a known key fails at start-up
+        _compose("train", "trainer.max_step=5")
 
 
 def test_default_data_trains_on_every_non_held_out_shape_and_paper_data_on_the_fit_rows():
     default = _compose("train")
     assert (default.data.num_shapes, default.data.select, default.data.select_n, default.train_rows) == (10000, "random", 1000, "all")
     assert fit_rank_bound(default.data, default.encoder) == 1000  # the basis stays the paper's n = 1000
-    paper = _compose("train", "+experiment=paper_data")
+    paper = _compose("train", "experiment=paper_data")
     assert (paper.data.num_shapes, paper.data.select, paper.train_rows) == (1000, "all", "fit")
     assert fit_rank_bound(paper.data, paper.encoder) == 900
 
@@ -117,6 +142,9 @@ BAD_TRAIN = [
     (["sampler.sigma_min=0"], "sampler.sigma_min=0.0 is outside"),
     (["sampler.sigma_max=0.001"], "sampler.sigma_max=0.001 must exceed sampler.sigma_min=0.002"),
     (["sampler.rho=-1"], "sampler.rho=-1.0 is outside"),
+    (["trainer.max_steps=-2"], "trainer.max_steps=-2 is outside the allowed range [-1, inf]"),
+    (["trainer.num_nodes=0"], "trainer.num_nodes=0 is outside"),
+    (["trainer.val_check_interval=0"], "trainer.val_check_interval=0 is outside"),
 ]
 
 

@@ -1,4 +1,4 @@
-"""Lightning DDP on CPU (gloo): train.py with +trainer=ddp trainer.devices=2 against one device.
+"""Lightning DDP on CPU (gloo): train.py with trainer=ddp trainer.devices=2 against one device.
 
 The DDP run is a real `python train.py` subprocess (Lightning's launcher starts rank 1
 as another train.py). Both runs use the same global batch (1 × 32 vs 2 × 16).
@@ -63,7 +63,7 @@ def _curve(run_dir: Path, tag: str = "train/loss") -> tuple[list[int], np.ndarra
 def test_ddp_on_two_cpu_processes_matches_one_device(tmp_path):
     art = make_synthetic_artifact(tmp_path / "art", n_fit=64, n_heldout=8, coeff_shape=(8, 8, 8)).root
     one = _train(art, tmp_path / "one", "batch_size=32")
-    ddp = _train(art, tmp_path / "ddp", "+trainer=ddp", "trainer.devices=2", "batch_size=16")
+    ddp = _train(art, tmp_path / "ddp", "trainer=ddp", "trainer.devices=2", "batch_size=16")
 
     assert one["world_size"] == 1 and one["replicas_in_sync"] is None
     assert ddp["world_size"] == 2 and ddp["strategy"] == "DDPStrategy" and ddp["global_batch_size"] == 32

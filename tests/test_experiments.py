@@ -1,6 +1,6 @@
 """The named experiment configs compose, and every d they sweep fits the basis of their data.
 
-`python train.py -m +experiment=ablation_d` once failed at d = 1000 after encoding and fitting:
+`python train.py -m experiment=ablation_d` once failed at d = 1000 after encoding and fitting:
 1000 shapes minus the 10 % held out give rank 900. These tests would have caught it.
 """
 
@@ -66,33 +66,33 @@ def test_datamodule_stops_before_encoding(tmp_path):
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
 def test_experiment_composes_and_every_d_fits(experiment):
-    cfg = _compose(f"+experiment={experiment}")
+    cfg = _compose(f"experiment={experiment}")
     ds = [int(v) for v in _swept(cfg, "d")] or [int(cfg.d)]
     for d in ds:
         check_d_fits(d, cfg.data, cfg.encoder)  # raises if the sweep cannot run to the end
-        cfg_d = _compose(f"+experiment={experiment}", f"d={d}")  # the structured schema accepts each run's config
+        cfg_d = _compose(f"experiment={experiment}", f"d={d}")  # the structured schema accepts each run's config
         assert cfg_d.d == d
 
 
 def test_ablation_d_is_the_paper_sweep():
-    cfg = _compose("+experiment=ablation_d")
+    cfg = _compose("experiment=ablation_d")
     assert _swept(cfg, "d") == ["256", "512", "786", "1000"]
     assert fit_rank_bound(cfg.data, cfg.encoder) == 1000  # d ≤ n = 1000, as in the paper
     # a run's directory is named by its swept values only (d=512), not by the experiment list
-    assert _compose("+experiment=[ablation_d,cpu_schedule]", "d=512").hydra.job.override_dirname == "d=512"
+    assert _compose("experiment=[ablation_d,cpu_schedule]", "d=512").hydra.job.override_dirname == "d=512"
 
 
 def test_ablation_configs_set_what_the_paper_ablates():
-    loss = _compose("+experiment=ablation_loss")
+    loss = _compose("experiment=ablation_loss")
     assert _swept(loss, "loss.lambda") == ["0", "0.3", "1"] and loss.encoder.limiter == "tanh"
-    lim = _compose("+experiment=ablation_limiter")
+    lim = _compose("experiment=ablation_limiter")
     assert lim.encoder.limiter == "none" and lim.loss["lambda"] == 0.0
 
 
 def test_cpu_schedule_keeps_data_and_encoder():
     """The preset must not change the artifact's cache key: same data + encoder as without it."""
     for exp in ("ablation_d", "ablation_loss", "ablation_limiter"):
-        base, cpu = _compose(f"+experiment={exp}"), _compose(f"+experiment=[{exp},cpu_schedule]")
+        base, cpu = _compose(f"experiment={exp}"), _compose(f"experiment=[{exp},cpu_schedule]")
         strip = lambda c: {k: v for k, v in OmegaConf.to_container(c.encoder).items() if k not in ("workers", "backend")}
         assert cpu.data == base.data and strip(cpu) == strip(base)
         assert cpu.num_threads == 1 and cpu.trainer.max_steps < base.trainer.max_steps

@@ -36,7 +36,7 @@ def run(tmp_path_factory):
     cfg.monitor.preview_sampler_steps = 8
     cfg.monitor.preview_references = 6
     cfg.monitor.preview_points = 512
-    cfg.trainer = {"max_steps": 120, "val_check_interval": 60, "accelerator": "cpu", "enable_progress_bar": False}
+    cfg.trainer.merge_with({"max_steps": 120, "val_check_interval": 60, "accelerator": "cpu", "enable_progress_bar": False})
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         train(cfg, run_dir=base / "run")

@@ -27,14 +27,14 @@ def _compose(*overrides: str):
 
 
 def test_joblib_launcher_composes_with_an_experiment():
-    cfg = _compose("+experiment=ablation_d", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    cfg = _compose("experiment=ablation_d", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
     assert cfg.hydra.launcher._target_.endswith("JoblibLauncher") and cfg.hydra.launcher.n_jobs == 2
     assert cfg.hydra.sweeper.params.d == "256,512,786,1000"
 
 
 def test_slurm_preset_composes_with_ddp():
-    cfg = _compose("+experiment=ablation_d", "hydra/launcher=slurm", "hydra.launcher.partition=gpu",
-                   "hydra.launcher.gpus_per_node=4", "hydra.launcher.tasks_per_node=4", "+trainer=ddp", "trainer.devices=4")
+    cfg = _compose("experiment=ablation_d", "hydra/launcher=slurm", "hydra.launcher.partition=gpu",
+                   "hydra.launcher.gpus_per_node=4", "hydra.launcher.tasks_per_node=4", "trainer=ddp", "trainer.devices=4")
     launcher = cfg.hydra.launcher
     assert launcher._target_.endswith("SlurmLauncher") and launcher.partition == "gpu"
     assert launcher.gpus_per_node == launcher.tasks_per_node == cfg.trainer.devices == 4

@@ -30,7 +30,7 @@ def tiny_cfg(artifact_dir: Path, **over) -> OmegaConf:
     cfg.optim.lr = 2e-3
     cfg.monitor.log_every_n_steps = 10
     cfg.monitor.preview_every_n_steps = 0
-    cfg.trainer = {"max_steps": 60, "val_check_interval": 30, "accelerator": "cpu", "enable_progress_bar": False}
+    cfg.trainer.merge_with({"max_steps": 60, "val_check_interval": 30, "accelerator": "cpu", "enable_progress_bar": False})
     for k, v in over.items():
         OmegaConf.update(cfg, k, v, merge=False)
     return cfg
@@ -262,3 +262,23 @@ def test_grad_clip_folded_into_fused_adamw_matches_clip_grad_norm():
             opt.step()
     for a, b in zip(nets[0].parameters(), nets[1].parameters()):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_build_takes_the_trainer_keys_from_the_schema(art, tmp_path):
+    """lightning.Trainer gets TrainerConfig's values (the one place), trainer.* overrides and extra +trainer keys."""
+    from lightning.pytorch.callbacks import ModelSummary
+    from omegaconf import open_dict
+
+    from spodify.config import TrainerConfig
+
+    cfg = tiny_cfg(art.root)
+    cfg.trainer = OmegaConf.structured(TrainerConfig)  # no override at all
+    _, _, trainer = build(cfg, tmp_path, logger=False)
+    assert trainer.max_steps == TrainerConfig.max_steps == 40_000 and trainer.val_check_interval == 2000
+    assert trainer.log_every_n_steps == cfg.monitor.log_every_n_steps  # the monitor's, unless trainer names one
+    assert not any(isinstance(c, ModelSummary) for c in trainer.callbacks)  # enable_model_summary: false
+    cfg.trainer.max_steps = 7
+    with open_dict(cfg.trainer):
+        cfg.trainer.log_every_n_steps = 3  # as +trainer.log_every_n_steps=3
+    _, _, trainer = build(cfg, tmp_path, logger=False)
+    assert trainer.max_steps == 7 and trainer.log_every_n_steps == 3

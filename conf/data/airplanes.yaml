@@ -1,6 +1,6 @@
 # Embedded: procedural airplanes (fuselage, swept wings, tail types, 0/2/4 engines).
 # As data=chairs: 10 000 shapes, 1000 held out, the basis fitted on 1000 random ones of the rest,
-# every other one projected and trained on (train_rows=all); +experiment=paper_data for 1000 shapes.
+# every other one projected and trained on (train_rows=all); experiment=paper_data for 1000 shapes.
 name: airplanes
 source: procedural
 family: airplanes

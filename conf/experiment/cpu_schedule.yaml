@@ -1,6 +1,6 @@
 # @package _global_
 # A CPU-sized schedule for the ablation tables (docs/results.md), combined with an ablation:
-#   python train.py -m '+experiment=[ablation_d,cpu_schedule]' hydra.sweep.dir=outputs/results/ablation_d
+#   python train.py -m 'experiment=[ablation_d,cpu_schedule]' hydra.sweep.dir=outputs/results/ablation_d
 # Same data and encoder as the ablation it is combined with (artifacts are shared), the small
 # denoiser, 12k instead of 100k steps, one torch thread and one encoding process (the machine
 # is shared), no preview renders. Measured on our 2-core VM at light load, d = 512, one thread:

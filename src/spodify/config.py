@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 from enum import Enum
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -160,6 +160,41 @@ class SamplerConfig:
 
 
 @dataclass
+class TrainerConfig:
+    """Keyword arguments of lightning.Trainer: conf/trainer/ picks a set (default: these,
+    ddp: several devices or nodes); any other Trainer argument: +trainer.<key>=<value>.
+
+    max_steps: the paper trains 100k; 40k trains the default in 28-45 min on our 2-core CPU
+      (docs/results.md: 43.6 min at one thread measured, 28 min at two extrapolated);
+    val_check_interval: in optimiser steps (check_val_every_n_epoch is None);
+    gradient_clip_val: None leaves the clipping to optim.grad_clip (folded into fused AdamW);
+    enable_model_summary: off (the log names the denoiser and its parameters).
+    """
+
+    accelerator: str = "auto"
+    devices: Any = 1
+    strategy: Any = "auto"
+    num_nodes: int = 1
+    precision: Any = "32-true"
+    max_steps: int = 40_000
+    max_epochs: int = -1
+    max_time: Any = None
+    val_check_interval: Any = 2000
+    check_val_every_n_epoch: Optional[int] = None
+    limit_val_batches: Any = None
+    num_sanity_val_steps: int = 0
+    accumulate_grad_batches: int = 1
+    gradient_clip_val: Optional[float] = None
+    enable_progress_bar: bool = True
+    enable_checkpointing: bool = True
+    enable_model_summary: bool = False
+    deterministic: Any = False
+    fast_dev_run: Any = False
+    profiler: Optional[str] = None
+    sync_batchnorm: bool = False
+
+
+@dataclass
 class MonitorConfig:
     """What TensorBoard gets besides the losses."""
 
@@ -184,7 +219,7 @@ class TrainConfig:
     without fitting it, data.select=random|cluster; never the held-out ones);
     alpha_normalization: minmax (the paper's, per dimension to [-3, 3]) | standard | global
     (one scale: keeps the spectrum, see spodify.diffusion.normalize);
-    trainer: keyword arguments of lightning.Trainer.
+    trainer: keyword arguments of lightning.Trainer (TrainerConfig).
     """
 
     d: int = 512
@@ -208,7 +243,7 @@ class TrainConfig:
     ema: EMAConfig = field(default_factory=EMAConfig)
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     monitor: MonitorConfig = field(default_factory=MonitorConfig)
-    trainer: dict[str, Any] = field(default_factory=dict)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
 
 @dataclass
@@ -241,6 +276,21 @@ class GenerateConfig:
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
 
 
+SELECTED_GROUPS = ("experiment", "trainer")  # in train.yaml's defaults list: `experiment=x`, `trainer=ddp`
+
+
+def check_group_overrides(args: Sequence[str]) -> None:
+    """Stop with a plain message on `+experiment=x` or `+trainer=x` (the spelling before both
+    groups were in train.yaml's defaults list), which Hydra refuses with "Multiple values for …".
+
+    `+experiment=[a,b]` (a list) still composes and passes; `+trainer.<key>=v` adds a key as always.
+    """
+    for arg in args:
+        group, eq, value = arg.partition("=")
+        if eq and group.startswith("+") and not group.startswith("++") and group[1:] in SELECTED_GROUPS and not value.startswith("["):
+            raise SystemExit(f"{arg}: '{group[1:]}' is in train.yaml's defaults list, so drop the '+': {arg[1:]}")
+
+
 def register_configs() -> None:
     """Register the schemas with Hydra's ConfigStore (called by the entry scripts)."""
     cs = ConfigStore.instance()
@@ -259,9 +309,11 @@ __all__ = [
     "EMAConfig",
     "SamplerConfig",
     "MonitorConfig",
+    "TrainerConfig",
     "TrainConfig",
     "GenerateConfig",
     "register_configs",
+    "check_group_overrides",
     "MISSING",
 ]
 
@@ -419,6 +471,10 @@ def _check_train(c: _Checks) -> None:
     c.number("monitor.preview_sampler_steps", 1, integer=True)
     c.number("monitor.sigma_bins", 1, integer=True)
     c.number("checkpoint_every_n_steps", 1, integer=True)
+    c.number("trainer.max_steps", -1, integer=True)  # -1: no limit (Lightning's convention)
+    c.number("trainer.num_nodes", 1, integer=True)
+    c.number("trainer.accumulate_grad_batches", 1, integer=True)
+    c.number("trainer.val_check_interval", 0, lo_open=True, optional=True)
 
 
 def _check_generate(c: _Checks) -> None:

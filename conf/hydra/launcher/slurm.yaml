@@ -1,9 +1,9 @@
 # SLURM through hydra-submitit-launcher (pip install 'spodify[cluster]'): one job per sweep point.
-#   python train.py -m +experiment=ablation_d hydra/launcher=slurm hydra.launcher.partition=gpu
+#   python train.py -m experiment=ablation_d hydra/launcher=slurm hydra.launcher.partition=gpu
 # Each job: one node, one GPU, one task (Lightning then trains on that GPU). For DDP inside a
 # job, set tasks_per_node = gpus_per_node = trainer.devices (Lightning reads SLURM's variables and
 # starts no processes itself): hydra.launcher.gpus_per_node=4 hydra.launcher.tasks_per_node=4
-# +trainer=ddp trainer.devices=4. Other keys: python train.py hydra/launcher=slurm --cfg hydra.
+# trainer=ddp trainer.devices=4. Other keys: python train.py hydra/launcher=slurm --cfg hydra.
 defaults:
   - submitit_slurm
 

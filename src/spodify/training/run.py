@@ -7,7 +7,7 @@ multirun/train/<timestamp>/<overrides> in a sweep). It receives
   previews/step_*.png       the preview grids
   run.json                  d, λ, limiter, parameters, steps, wall time, it/s, memory, paths
 
-Several devices or nodes (Lightning DDP): `+trainer=ddp trainer.devices=N trainer.num_nodes=M`
+Several devices or nodes (Lightning DDP): `trainer=ddp trainer.devices=N trainer.num_nodes=M`
 (conf/trainer/ddp.yaml; docs/scaling.md). Every rank runs this function; only global
 rank 0 writes run.json (with world_size and replicas_in_sync).
 
@@ -32,24 +32,12 @@ from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint, TQ
 from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
+from spodify.config import as_dict
 from spodify.diffusion.generator import last_checkpoint
 from spodify.io import atomic_write_json
 from spodify.training.callbacks import PreviewCallback
 from spodify.training.datamodule import SpectralDataModule
 from spodify.training.module import SpoDifyModule
-
-TRAINER_DEFAULTS: dict[str, Any] = {
-    "accelerator": "auto",
-    "devices": 1,
-    "precision": "32-true",
-    "max_steps": 100_000,
-    "max_epochs": -1,
-    "check_val_every_n_epoch": None,
-    "val_check_interval": 2000,
-    "num_sanity_val_steps": 0,
-    "enable_model_summary": False,
-}
-
 
 def _hydra_logging() -> None:
     """Under Hydra, let Lightning's messages reach Hydra's handlers only (console + <run>/train.log), once."""
@@ -124,8 +112,7 @@ def build(cfg: DictConfig, run_dir: Path, logger: bool = True):
     if cfg.get("compile"):
         module.net.model.compile()  # in place: state-dict keys (and checkpoints) stay the same
     m = cfg.monitor
-    kwargs = dict(TRAINER_DEFAULTS, log_every_n_steps=m.log_every_n_steps)
-    kwargs.update(OmegaConf.to_container(cfg.trainer, resolve=True) if isinstance(cfg.trainer, DictConfig) else dict(cfg.trainer))
+    kwargs = {"log_every_n_steps": m.log_every_n_steps, **as_dict(cfg.trainer)}  # conf/trainer/, spodify.config.TrainerConfig
     callbacks: list[pl.Callback] = []
     if kwargs.get("enable_checkpointing", True):
         callbacks.append(ModelCheckpoint(dirpath=last_checkpoint(run_dir).parent, save_top_k=0, save_last=True,
@@ -210,4 +197,4 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict[str, Any]:
     return result
 
 
-__all__ = ["train", "build", "resolve_ckpt_path", "run_dir_of", "peak_rss_mb", "TRAINER_DEFAULTS"]
+__all__ = ["train", "build", "resolve_ckpt_path", "run_dir_of", "peak_rss_mb"]
