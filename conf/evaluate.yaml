@@ -1,24 +1,16 @@
 # python evaluate.py run_dir=<training run>   (schema: spodify.pipeline.evaluate.EvaluateConfig)
+# Every default is the schema's (one place); `python evaluate.py --cfg job` prints them. The keys:
+#   run_dir           a training run: samples (reused or generated) vs its held-out shapes
+#   samples, references, train   or: folders of generated, reference and (for novelty) training meshes
+#   sweep_dir         or: a Hydra multirun directory → one row per run
+#   num_samples       null: as many as references (the protocol); max_references: a cap on them
+#   novelty_train     training shapes for novelty (null: all, the paper's protocol; N: the first N; 0: none)
+#   baselines         also score the oracle and a Gaussian on α beside run_dir (spodify.baselines)
+#   chamfer_threads   CPU threads of the Chamfer engine (null: all CPUs of this process)
+#   n_points, normalization (unit_cube, the paper's | unit_sphere, PointFlow's), seed, emd, device, regenerate
 defaults:
   - evaluate_schema
   - _self_
-
-run_dir: null          # a training run: samples (reused or generated) vs its held-out shapes
-samples: null          # or: a folder of generated meshes ...
-references: null       # ... and a folder of reference meshes
-train: null            # optional folder of training meshes (shape novelty)
-sweep_dir: null        # or: a Hydra multirun directory → one row per run
-num_samples: null      # null: as many as references (the protocol)
-max_references: null
-novelty_train: null     # training shapes for novelty (null: all, the paper's protocol; N: the first N; 0: none)
-baselines: true          # also score the oracle and a Gaussian on α beside run_dir (spodify.baselines)
-chamfer_threads: null   # CPU threads of the Chamfer engine (null: all CPUs of this process)
-n_points: 2048
-normalization: unit_cube   # the paper's; unit_sphere as in PointFlow
-seed: 0
-emd: false
-device: auto
-regenerate: false
 
 hydra:
   run:

@@ -1,30 +1,21 @@
 # python generate.py run_dir=<training run> num_samples=16   (schema: spodify.config.GenerateConfig)
+# Every default is the schema's (one place); `python generate.py --cfg job` prints them. The keys:
+#   mode              sample | interpolate | reconstruct
+#   baseline          gaussian | oracle: samples from a baseline of the training α, no model (spodify.baselines)
+#   run_dir, ckpt     a training run directory (outputs/train/<time>) and its checkpoint (last, or a file)
+#   artifact_dir      default: the artifact recorded in the checkpoint (its hash is checked)
+#   out_dir           default: <run_dir>/samples (sample), <run_dir>/interpolations (interpolate)
+#   num_samples, batch_size, seed, mesh_format, gallery_max, device (auto | cpu | cuda …)
+#   d, inputs, max_shapes, n_points          mode=reconstruct: d features, meshes outside the data set,
+#                                            shapes per split, surface samples for the Chamfer distance
+#   interpolate_ids, interpolate_steps, interpolate_space (latent: PF-ODE inversion + slerp | alpha)
+#   sampler.*         num_steps, sigma_min, sigma_max, rho, S_churn, S_min, S_max, S_noise: the EDM Heun
+#                     sampler (spodify.config.SamplerConfig), e.g. sampler.num_steps=32
 defaults:
   - generate_schema
   - data: chairs          # used by mode=reconstruct only
   - encoder: default
   - _self_
-
-mode: sample              # sample | interpolate | reconstruct
-baseline: null            # gaussian | oracle: samples from a baseline of the training α, no model (spodify.baselines)
-run_dir: null             # a training run directory (outputs/train/<time>)
-ckpt: last                # <run_dir>/checkpoints/last.ckpt, or a checkpoint file
-artifact_dir: null        # default: the artifact recorded in the checkpoint (its hash is checked)
-out_dir: null             # default: <run_dir>/samples (sample), <run_dir>/interpolations (interpolate)
-num_samples: 16
-batch_size: 64
-seed: 0
-mesh_format: obj
-gallery_max: 16
-device: auto
-max_shapes: null          # mode=reconstruct: at most this many shapes per split
-n_points: 100000          # mode=reconstruct: surface samples per mesh for the Chamfer distance
-interpolate_ids: []       # two shape ids or indices into the artifact's fit shapes; default [0, 1]
-interpolate_steps: 8
-interpolate_space: latent # latent (PF-ODE inversion + slerp) | alpha (linear in α)
-
-# sampler.num_steps, sigma_min, sigma_max, rho, S_churn, S_min, S_max, S_noise: the EDM Heun
-# sampler's settings; their defaults are spodify.config.SamplerConfig's (one place), e.g. sampler.num_steps=32
 
 hydra:
   run:

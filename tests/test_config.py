@@ -60,6 +60,28 @@ def test_experiment_and_trainer_are_groups_of_the_defaults_list():
         _compose("train", "trainer.max_step=5")
 
 
+# The primary configs and each group's default option: they pick groups and say what a key
+# means, but every value is the schema's (spodify.config, EvaluateConfig), so it lives once.
+VALUE_FREE = ["train.yaml", "generate.yaml", "evaluate.yaml", "trainer/default.yaml", "encoder/default.yaml", "model/mlp.yaml"]
+
+
+@pytest.mark.parametrize("name", VALUE_FREE)
+def test_default_configs_restate_no_schema_value(name):
+    body = OmegaConf.to_container(OmegaConf.load(CONF / name)) or {}
+    body = {k: v for k, v in body.items() if k not in ("defaults", "hydra")}
+    assert body == {}, f"conf/{name} sets {sorted(body)}: defaults live in the schema (spodify.config); a YAML file sets only a choice"
+
+
+def test_the_composed_defaults_are_the_schemas():
+    from spodify.config import GenerateConfig, TrainConfig
+
+    assert OmegaConf.to_container(_compose("evaluate")) == asdict(EvaluateConfig())
+    for name, schema, groups in (("train", TrainConfig, ("data",)), ("generate", GenerateConfig, ("data",))):
+        composed = OmegaConf.to_container(_compose(name), enum_to_str=True)
+        plain = OmegaConf.to_container(OmegaConf.structured(schema), enum_to_str=True)
+        assert {k: v for k, v in composed.items() if k not in groups} == {k: v for k, v in plain.items() if k not in groups}, name
+
+
 def test_default_data_trains_on_every_non_held_out_shape_and_paper_data_on_the_fit_rows():
     default = _compose("train")
     assert (default.data.num_shapes, default.data.select, default.data.select_n, default.train_rows) == (10000, "random", 1000, "all")

@@ -48,12 +48,8 @@ def test_denoiser_noise_conditioning_matters():
 
 
 def test_default_model_size():
-    # conf/model/mlp.yaml: 4–8M parameters at d = 512.
-    from omegaconf import OmegaConf
-
-    cfg = OmegaConf.load("conf/model/mlp.yaml")
-    kwargs = {k: v for k, v in OmegaConf.to_container(cfg).items() if k != "_target_"}
-    n = count_parameters(MLPDenoiser(d=512, **kwargs))
+    # model=mlp (ModelConfig's values): 4–8M parameters at d = 512.
+    n = count_parameters(MLPDenoiser(d=512))
     assert 4e6 <= n <= 8e6, n
 
 
@@ -150,15 +146,15 @@ def test_normalizer_kinds_round_trip_and_their_statistics(kind):
         AlphaNormalizer.fit(alpha, kind="zscore")
 
 
-def test_denoiser_defaults_are_the_model_config_and_mlp_yaml():
+def test_denoiser_defaults_are_the_model_config():
+    """MLPDenoiser's signature takes its defaults from ModelConfig (model=mlp adds none of its own:
+    tests/test_config.py::test_default_configs_restate_no_schema_value)."""
     import inspect
-
-    from omegaconf import OmegaConf
 
     from spodify.config import ModelConfig
 
     params = inspect.signature(MLPDenoiser).parameters
-    yaml = OmegaConf.to_container(OmegaConf.load("conf/model/mlp.yaml"))
     for name, value in vars(ModelConfig()).items():
         if name != "_target_":
-            assert params[name].default == value == yaml[name], name
+            assert params[name].default == value, name
+    assert ModelConfig._target_ == f"{MLPDenoiser.__module__}.{MLPDenoiser.__name__}"

@@ -189,3 +189,19 @@ def test_k_diffusion_shaped_api_is_the_sampler():
     assert torch.equal(x, sample(net, z, num_steps=12)) and seen == list(range(12))
     up = s[:-1].flip(0)
     assert torch.equal(invert_heun(net, x, up) / up[-1], invert(net, x, num_steps=12))
+
+
+def test_sampler_defaults_are_the_sampler_config():
+    """sigmas / sample / invert / sample_heun take their defaults from SamplerConfig (the one place;
+    train.yaml and generate.yaml restate none of them)."""
+    import inspect
+
+    from spodify.config import SamplerConfig
+    from spodify.diffusion import sampling
+
+    cfg = vars(SamplerConfig())
+    heun_names = {"s_churn": "S_churn", "s_tmin": "S_min", "s_tmax": "S_max", "s_noise": "S_noise"}  # k-diffusion's spelling
+    for fn in (sampling.sigmas, sampling.sample, sampling.invert, sampling.sample_heun):
+        params = inspect.signature(fn).parameters
+        named = {heun_names.get(k, k): p.default for k, p in params.items() if heun_names.get(k, k) in cfg}
+        assert named and named == {k: cfg[k] for k in named}, fn.__name__

@@ -1,13 +1,6 @@
-# The learning-free encoder. The paper uses resolution 256; 64 keeps the demo minutes on a CPU.
-resolution: 64
-pad: 0.05
-limiter: tanh        # tanh | clip | none
-tanh_scale: 1.0      # k in g(f) = ½ tanh(k f) − ½ (paper: 1)
-clip_value: 0.1      # NWD's truncation for limiter=clip
-wavelet: coif1
-wavelet_mode: symmetric
-max_rank: 1000
-workers: 2           # local processes; backend=dask without a scheduler: LocalCluster workers
-backend: local       # local | dask (encoding and SVD as tasks on a dask.distributed cluster)
-scheduler: null      # backend=dask: tcp://host:8786 or a scheduler file (.json); null: a LocalCluster
-pictures: true       # basis.png, alpha_pca.png, alpha_tsne.png with every artifact
+# The learning-free encoder at spodify.config.EncoderConfig's values (one place): resolution 64
+# (the paper: 256, encoder=paper; 64 keeps the demo minutes on a CPU), pad 0.05, limiter tanh with
+# tanh_scale 1 (k in g(f) = ½ tanh(k f) − ½; clip_value 0.1 for NWD's limiter=clip), wavelet coif1
+# (symmetric), max_rank 1000, workers 2 local processes, backend local (dask: encoding and SVD as
+# tasks on a dask.distributed cluster; scheduler: tcp://host:8786, a scheduler file or null for a
+# LocalCluster), pictures true (basis.png, alpha_pca.png, alpha_tsne.png with every artifact).

@@ -13,6 +13,7 @@ the run's full config (whose `model` node names the network by `_target_`).
 from __future__ import annotations
 
 import importlib
+from dataclasses import fields
 from pathlib import Path
 from typing import Any, Optional
 
@@ -20,13 +21,14 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from spodify.config import SamplerConfig
 from spodify.device import resolve_device
 from spodify.diffusion.edm import EDMPrecond
 from spodify.diffusion.normalize import AlphaNormalizer
 from spodify.diffusion.sampling import invert, sample
 
 CHECKPOINT_KEY = "spodify"
-SAMPLER_KEYS = ("num_steps", "sigma_min", "sigma_max", "rho", "S_churn", "S_min", "S_max", "S_noise")
+SAMPLER_KEYS = tuple(f.name for f in fields(SamplerConfig))  # num_steps, sigma_min, …, S_noise
 
 
 def build_network(model_cfg: dict, d: int) -> nn.Module:
