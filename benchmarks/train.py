@@ -123,7 +123,7 @@ def plain_worker(spec: dict) -> dict:
     cfg = OmegaConf.structured(TrainConfig)
     dm = SpectralDataModule(512, 32, artifact_dir=spec["artifact"])
     dm.setup("fit")
-    module = SpoDifyModule(cfg)
+    module = SpoDifyModule.from_config(cfg)
     module.set_data_stats(dm.normalizer, dm.sigma_data, {"m": dm.num_coefficients})
     opt = module.configure_optimizers()
     batches = iter(())

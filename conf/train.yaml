@@ -5,11 +5,12 @@
 #   ckpt_path ("last" or a file: resume), artifact_dir (an existing artifact instead of data + encoder),
 #   data_on_device, checkpoint_every_n_steps, compile, num_threads, paths.cache_dir
 #   loss.*     lambda (L = (1 − λ) L_α + λ L_C), basis_mode (closed_form | materialize), P_mean, P_std
-#   optim.*    AdamW: lr, weight_decay, betas, fused, warmup_steps, grad_clip (global norm, folded into fused AdamW)
+#   optim.*    the optimiser, built by _target_ (torch.optim.AdamW) as a partial: lr, weight_decay, betas, fused;
+#              warmup_steps and grad_clip (global norm, folded into fused AdamW) are the module's
 #   ema.*      decay, enabled, warmup, update_every
 #   sampler.*  the EDM sampler of the training previews (spodify.config.SamplerConfig)
 #   monitor.*  log_every_n_steps, preview_every_n_steps, num_preview_samples, preview_sampler_steps, sigma_bins, …
-#   model=…    conf/model/ (the denoiser, by _target_); trainer=…  conf/trainer/ (lightning.Trainer's arguments)
+#   model=…    conf/model/ (the network F, built by _target_ with d); trainer=…  conf/trainer/ (lightning.Trainer's arguments)
 #   experiment=…  conf/experiment/: a named study that sets several groups at once
 defaults:
   - train_schema

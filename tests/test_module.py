@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import pytest
 import torch
@@ -18,7 +19,7 @@ def _module(**over) -> SpoDifyModule:
     cfg.model = OmegaConf.merge(cfg.model, {"width": 16, "depth": 2, "emb_dim": 8})
     for k, v in over.items():
         OmegaConf.update(cfg, k, v, merge=False)
-    return SpoDifyModule(cfg)
+    return SpoDifyModule.from_config(cfg)
 
 
 def _fill(net: torch.nn.Module, value: float) -> None:
@@ -115,3 +116,57 @@ def test_gradient_clip_val_overrides_and_zero_disables():
     m.configure_gradient_clipping(torch.optim.AdamW(m.net.parameters(), fused=False), gradient_clip_val=0.25)
     after = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in m.net.parameters()]))
     assert float(after) == pytest.approx(0.25, rel=1e-5)
+
+
+# ----------------------------------------------------------------------------- built parts (_target_)
+def test_the_module_receives_built_parts():
+    """SpoDifyModule(cfg, net, optimizer): the network it is given, the optimizer partial it is given."""
+    import functools
+
+    from spodify.diffusion.denoiser import MLPDenoiser
+
+    cfg = OmegaConf.structured(TrainConfig)
+    cfg.d = 6
+    net = MLPDenoiser(d=6, width=8, depth=1, emb_dim=8)
+    m = SpoDifyModule(cfg, net, functools.partial(torch.optim.SGD, lr=0.25))
+    assert m.net.model is net and m.net_ema.model is not net
+    opt = m.configure_optimizers()
+    assert type(opt) is torch.optim.SGD and opt.defaults["lr"] == 0.25  # no fused: SGD's partial did not ask for it
+    assert [p for g in opt.param_groups for p in g["params"]] == list(m.net.parameters())
+
+
+def _composed(*overrides: str):
+    from hydra import compose, initialize_config_dir
+
+    from spodify.config import register_configs
+
+    register_configs()
+    conf = Path(__file__).resolve().parents[1] / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base=None):
+        return compose("train", overrides=["d=6", *overrides])
+
+
+def test_parts_follow_the_command_line():
+    """model=mlp_small, optim.lr=…, optim._target_=…, loss.lambda=… reach the objects the module is made of."""
+    m = SpoDifyModule.from_config(_composed("model=mlp_small", "optim.lr=0.003", "loss.lambda=0.7"))
+    assert (m.net.model.width, m.net.model.depth) == (128, 2) and m.lam == 0.7
+    opt = m.configure_optimizers()
+    assert type(opt) is torch.optim.AdamW and opt.defaults["lr"] == 0.003 and opt.defaults["fused"] is True
+    assert opt.defaults["betas"] == (0.9, 0.999)
+    adam = SpoDifyModule.from_config(_composed("optim._target_=torch.optim.Adam", "optim.fused=false")).configure_optimizers()
+    assert type(adam) is torch.optim.Adam and not adam.defaults["fused"]
+
+
+def test_hydra_and_the_checkpoint_loader_build_the_same_network():
+    """Training builds F with hydra.utils.instantiate; Generator.from_checkpoint with build_network (torch only)."""
+    from spodify.diffusion.generator import build_network
+    from spodify.training.module import instantiate_parts
+
+    cfg = _composed("model=mlp_small")
+    torch.manual_seed(3)
+    net, _ = instantiate_parts(cfg)
+    torch.manual_seed(3)
+    plain = build_network(OmegaConf.to_container(cfg.model), 6)
+    assert type(net) is type(plain)
+    a, b = net.state_dict(), plain.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

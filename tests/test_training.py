@@ -176,6 +176,23 @@ def test_checkpoint_contents_and_ema(trained):
     np.testing.assert_array_equal(module.sample_alpha(z, num_steps=8), gen.sample_alpha(z, num_steps=8))  # one code path
     alpha = gen.sample_alpha(torch.randn(3, 12), num_steps=8)
     assert alpha.shape == (3, 12) and np.isfinite(alpha).all()
+    assert info["config"]["optim"]["_target_"] == "torch.optim.AdamW" and info["config"]["optim"]["_partial_"] is True
+
+
+def test_a_checkpoint_from_before_optim_had_a_target_still_loads(trained, tmp_path):
+    """Runs saved before `optim._target_` (AdamW built in the module) load into the same module."""
+    from spodify.training.module import load_module
+
+    ckpt = torch.load(trained["run_dir"] / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)
+    for cfg in (ckpt["hyper_parameters"]["cfg"], ckpt["spodify"]["config"]):
+        del cfg["optim"]["_target_"], cfg["optim"]["_partial_"]
+        cfg["trainer"] = {"max_steps": 1000, "accelerator": "cpu"}  # a trainer dict as before TrainerConfig
+    old = tmp_path / "old.ckpt"
+    torch.save(ckpt, old)
+    module = load_module(old)
+    new = load_module(trained["run_dir"] / "checkpoints" / "last.ckpt")
+    assert all(torch.equal(p, q) for p, q in zip(module.net_ema.parameters(), new.net_ema.parameters()))
+    assert type(module.configure_optimizers()) is torch.optim.AdamW
 
 
 def test_resume_continues_at_saved_step(art, tmp_path):

@@ -125,6 +125,13 @@ class ModelConfig:
 
 @dataclass
 class OptimConfig:
+    """The optimizer, built by `_target_` as a partial that the module calls with the network's
+    parameters (`spodify.training.module.instantiate_parts`): lr, weight_decay, betas, fused are
+    its arguments; warmup_steps (a linear learning-rate warm-up) and grad_clip (the global gradient
+    norm, folded into fused AdamW) are the module's."""
+
+    _target_: str = "torch.optim.AdamW"
+    _partial_: bool = True
     lr: float = 5e-4
     weight_decay: float = 0.0
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
@@ -385,6 +392,13 @@ class _Checks:
             if v not in tuple(allowed):
                 self.problems.append(f"{key}={v!r} is not one of: {', '.join(map(str, allowed))}")
 
+    def dotted_name(self, key: str) -> None:
+        """A `_target_`: an importable-looking module.attribute path (imported when the run builds it)."""
+        if self.has(key):
+            v = cfg_value(self.cfg, key)
+            if not isinstance(v, str) or not all(p.isidentifier() for p in v.split(".")) or "." not in v:
+                self.problems.append(f"{key}={v!r} must be a dotted name such as torch.optim.AdamW")
+
     def number(self, key: str, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
                hi_open: bool = False, optional: bool = False, integer: bool = False) -> None:
         if not self.has(key):
@@ -463,6 +477,9 @@ def _check_train(c: _Checks) -> None:
     c.number("optim.weight_decay", 0.0)
     c.number("optim.warmup_steps", 0, integer=True)
     c.number("optim.grad_clip", 0.0, optional=True)
+    c.choice("optim._partial_", (True,))  # the module calls it with the parameters
+    c.dotted_name("optim._target_")
+    c.dotted_name("model._target_")
     c.number("ema.decay", 0.0, 1.0, hi_open=True)
     c.number("ema.update_every", 1, integer=True)
     c.number("monitor.log_every_n_steps", 1, integer=True)

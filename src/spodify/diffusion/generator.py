@@ -34,7 +34,9 @@ SAMPLER_KEYS = tuple(f.name for f in fields(SamplerConfig))  # num_steps, sigma_
 def build_network(model_cfg: dict, d: int) -> nn.Module:
     """The raw network F named by a model config's `_target_`, built with `d` and the other keys.
 
-    The same as `hydra.utils.instantiate(model_cfg, d=d)` for a flat config, without Hydra.
+    Training builds it with `hydra.utils.instantiate(model_cfg, d=d)`; this is the same call for
+    a flat config, without Hydra, so a checkpoint loads with torch only (tests/test_module.py
+    holds the two to the same weights).
     """
     kwargs = {k: v for k, v in dict(model_cfg).items() if k != "_target_"}
     module_name, _, cls_name = str(model_cfg["_target_"]).rpartition(".")

@@ -1,6 +1,10 @@
 """LightningModule: EDM + MLP denoiser on α̂, loss L = (1 − λ) L_α + λ L_C, EMA of weights.
 
-A thin adapter around `spodify.diffusion`. It holds two copies of the preconditioned
+A thin adapter around `spodify.diffusion`, made of built objects as in
+lightning-hydra-template: the network F (`model._target_`) and the optimizer as a partial
+(`optim._target_`, `_partial_: true`), both from `instantiate_parts(cfg)`. The loss stays
+built here from `loss.*`: it needs the data statistics known only at setup, and its key
+`lambda` cannot be a Python argument name. It holds two copies of the preconditioned
 network, `net` (trained) and `net_ema` (the EMA, used for validation, previews and
 sampling — NVlabs/edm's layout), so the checkpoint's state dict carries both and
 resume needs nothing special. Per-step work stays on the device: loss terms and
@@ -26,17 +30,18 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from statistics import NormalDist
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import lightning.pytorch as pl
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torch import Tensor
+from torch import Tensor, nn
 
 from spodify.diffusion.denoiser import count_parameters
 from spodify.diffusion.edm import EDMPrecond
-from spodify.diffusion.generator import CHECKPOINT_KEY, Generator, build_network, check_artifact_hash, load_checkpoint
+from spodify.config import OptimConfig, as_dict
+from spodify.diffusion.generator import CHECKPOINT_KEY, Generator, check_artifact_hash, load_checkpoint
 from spodify.diffusion.loss import SpoDifyLoss
 from spodify.diffusion.normalize import AlphaNormalizer
 
@@ -95,17 +100,44 @@ class _HotState:
     ema_params: Optional[list[Tensor]] = None
 
 
-class SpoDifyModule(pl.LightningModule):
-    """cfg: the training config (TrainConfig as a DictConfig or plain dict)."""
+OPTIMIZER_EXTRAS = ("warmup_steps", "grad_clip")  # optim keys the module applies itself (not the optimizer's arguments)
 
-    def __init__(self, cfg: DictConfig | dict) -> None:
+
+def instantiate_parts(cfg: DictConfig | dict) -> tuple[nn.Module, Callable[..., torch.optim.Optimizer]]:
+    """The objects a SpoDifyModule is made of, from a training config by `_target_` (Hydra):
+
+      net        `model._target_` built with `d` (the raw network F; conf/model/)
+      optimizer  `optim._target_` as a partial (`_partial_: true`): the module calls it with its
+                 parameters (and `fused` where the device has the fused kernel)
+
+    A config saved before `optim` had a `_target_` gets OptimConfig's (AdamW).
+    """
+    from hydra.utils import instantiate
+
+    net = instantiate(cfg["model"], d=int(cfg["d"]))
+    optim = {**as_dict(OptimConfig()), **as_dict(cfg["optim"])}
+    optimizer = instantiate({k: v for k, v in optim.items() if k not in OPTIMIZER_EXTRAS}, _convert_="all")
+    return net, optimizer
+
+
+class SpoDifyModule(pl.LightningModule):
+    """The LightningModule of a run, made of built objects (lightning-hydra-template's split):
+
+    cfg: the training config (TrainConfig as a DictConfig or plain dict): EMA, loss, monitor
+    settings, and the record every checkpoint keeps; net: the raw network F (wrapped here in
+    EDMPrecond); optimizer: a partial that takes the parameters (`instantiate_parts` builds
+    both from cfg; `SpoDifyModule.from_config(cfg)` does all of it).
+    """
+
+    def __init__(self, cfg: DictConfig | dict, net: nn.Module, optimizer: Callable[..., torch.optim.Optimizer]) -> None:
         super().__init__()
         container = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True) if isinstance(cfg, DictConfig) else copy.deepcopy(cfg)
         self.save_hyperparameters({"cfg": container})
         self.cfg = OmegaConf.create(container)
         c = self.cfg
         self.d = int(c.d)
-        self.net = EDMPrecond(build_network(c.model, self.d), sigma_data=1.0)
+        self.net = EDMPrecond(net, sigma_data=1.0)
+        self.optimizer_factory = optimizer
         self.net_ema = copy.deepcopy(self.net).requires_grad_(False) if c.ema.enabled else None
         self.num_parameters = count_parameters(self.net)
         self.lam = float(c.loss["lambda"])
@@ -126,6 +158,11 @@ class SpoDifyModule(pl.LightningModule):
         self.t_train_start: Optional[float] = None
         self.interval_rates: list[float] = []
         self.replicas_in_sync: Optional[bool] = None  # set at the end of a multi-process fit
+
+    @classmethod
+    def from_config(cls, cfg: DictConfig | dict) -> "SpoDifyModule":
+        """The module of a training config, its parts built by `_target_` (`instantiate_parts`)."""
+        return cls(cfg, *instantiate_parts(cfg))
 
     # --------------------------------------------------------------------- data statistics
 
@@ -183,10 +220,11 @@ class SpoDifyModule(pl.LightningModule):
 
     def configure_optimizers(self):
         o = self.cfg.optim
-        fused = bool(o.fused) and self._fused_supported()
-        opt = torch.optim.AdamW(
-            self.net.parameters(), lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay, fused=fused or None
-        )
+        factory = self.optimizer_factory
+        device_kwargs = {}
+        if "fused" in getattr(factory, "keywords", {}):  # optim.fused, where this device has the fused kernel
+            device_kwargs["fused"] = (bool(o.fused) and self._fused_supported()) or None
+        opt = factory(self.net.parameters(), **device_kwargs)
         if o.warmup_steps and o.warmup_steps > 0:
             warm = int(o.warmup_steps)
             sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: min(1.0, (step + 1) / warm))
@@ -416,10 +454,10 @@ def load_module(ckpt_path: str | Path, device: str | torch.device = "cpu") -> Sp
     For sampling, `spodify.diffusion.generator.Generator.from_checkpoint` needs no Lightning.
     """
     ckpt = load_checkpoint(ckpt_path)
-    module = SpoDifyModule(ckpt["hyper_parameters"]["cfg"])
+    module = SpoDifyModule.from_config(ckpt["hyper_parameters"]["cfg"])
     module.on_load_checkpoint(ckpt)
     module.load_state_dict(ckpt["state_dict"])
     return module.to(device).eval()
 
 
-__all__ = ["SpoDifyModule", "check_artifact_hash", "load_module", "sigma_bin_edges", "CHECKPOINT_KEY"]
+__all__ = ["SpoDifyModule", "check_artifact_hash", "instantiate_parts", "load_module", "sigma_bin_edges", "CHECKPOINT_KEY", "OPTIMIZER_EXTRAS"]

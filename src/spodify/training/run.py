@@ -37,7 +37,7 @@ from spodify.diffusion.generator import last_checkpoint
 from spodify.io import atomic_write_json
 from spodify.training.callbacks import PreviewCallback
 from spodify.training.datamodule import SpectralDataModule
-from spodify.training.module import SpoDifyModule
+from spodify.training.module import SpoDifyModule, instantiate_parts
 
 def _hydra_logging() -> None:
     """Under Hydra, let Lightning's messages reach Hydra's handlers only (console + <run>/train.log), once."""
@@ -108,7 +108,8 @@ def build(cfg: DictConfig, run_dir: Path, logger: bool = True):
         train_rows=cfg.train_rows,
         alpha_normalization=cfg.alpha_normalization,
     )
-    module = SpoDifyModule(cfg)
+    net, optimizer = instantiate_parts(cfg)  # model._target_ (with d), optim._target_ as a partial
+    module = SpoDifyModule(cfg, net, optimizer)
     if cfg.get("compile"):
         module.net.model.compile()  # in place: state-dict keys (and checkpoints) stay the same
     m = cfg.monitor
