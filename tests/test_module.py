@@ -170,3 +170,38 @@ def test_hydra_and_the_checkpoint_loader_build_the_same_network():
     assert type(net) is type(plain)
     a, b = net.state_dict(), plain.state_dict()
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+# ----------------------------------------------------------------------------- logged sums, by name
+def test_training_sums_sit_in_their_named_slots():
+    """_accumulate adds L, L_α, L_C and the σ-binned sums where SumSlots says; the logged means follow."""
+    from spodify.diffusion.loss import LossTerms
+
+    m = _module(**{"monitor.sigma_bins": 3})
+    slots = m.hot.slots
+    assert (slots.bins, slots.size, slots.grad_norm) == (3, 10, 9)
+    edges = m.sigma_edges.exp()
+    sigma = torch.stack([edges[0] / 2, edges[1] * 2, edges[1] * 2])  # bin 0, then bin 2 twice (bin 1 empty)
+    terms = LossTerms(sigma=sigma, loss_alpha=torch.tensor([1.0, 2.0, 3.0]), loss_basis=torch.tensor([0.5, 0.5, 1.0]),
+                      loss=torch.tensor([1.0, 2.0, 4.0]))
+    m._accumulate(terms)
+    m.hot.acc[slots.grad_norm] += 5.0
+    acc = m.hot.acc
+    assert acc[slots.LOSS] == 7.0 and acc[slots.LOSS_ALPHA] == 6.0 and acc[slots.LOSS_BASIS] == 2.0
+    assert acc[slots.loss_by_sigma].tolist() == [1.0, 0.0, 6.0] and acc[slots.count_by_sigma].tolist() == [1.0, 0.0, 2.0]
+    metrics = m._interval_metrics(acc.tolist(), world=1)
+    low, _, high = m.sigma_bin_names()
+    assert metrics == {"train/loss": pytest.approx(7 / 3), "train/loss_alpha": 2.0, "train/loss_basis": pytest.approx(2 / 3),
+                       f"train_loss_by_sigma/{low}": 1.0, f"train_loss_by_sigma/{high}": 3.0, "train/grad_norm": 5.0}
+    assert m._interval_metrics(acc.tolist(), world=2)["train/loss"] == pytest.approx(7 / 6)  # sums over 2 ranks' samples
+
+
+def test_validation_means_come_from_the_named_sums():
+    from spodify.training.module import VAL_SUMS
+
+    m = _module()
+    logged = {}
+    m.log_dict = lambda metrics, **kw: logged.update(metrics)  # type: ignore[method-assign]
+    m._val_sums = torch.tensor([dict(loss=6.0, loss_alpha=4.0, loss_basis=2.0, count=3.0)[k] for k in VAL_SUMS], dtype=torch.float64)
+    m.on_validation_epoch_end()
+    assert logged == {"val/loss": 2.0, "val/loss_alpha": pytest.approx(4 / 3), "val/loss_basis": pytest.approx(2 / 3)}

@@ -81,6 +81,9 @@ class SumSlots:
         return 4 + 2 * self.bins
 
 
+VAL_SUMS = ("loss", "loss_alpha", "loss_basis", "count")  # the validation sums (float64, one vector: one reduce)
+
+
 @dataclass
 class _HotState:
     """Settings and counters touched every training step."""
@@ -335,6 +338,20 @@ class SpoDifyModule(pl.LightningModule):
         edges = [-math.inf] + self.sigma_edges.tolist() + [math.inf]
         return [f"{math.exp(a):.3g}-{math.exp(b):.3g}" for a, b in zip(edges[:-1], edges[1:])]
 
+    def _interval_metrics(self, sums: list[float], world: int) -> dict[str, float]:
+        """The means logged for one interval, from its sums laid out as `SumSlots` (added over `world` ranks)."""
+        hot, slots = self.hot, self.hot.slots
+        n = max(hot.acc_count * world, 1)  # equal batches on every rank (DeviceBatches / DistributedSampler)
+        metrics = {"train/loss": sums[slots.LOSS] / n, "train/loss_alpha": sums[slots.LOSS_ALPHA] / n,
+                   "train/loss_basis": sums[slots.LOSS_BASIS] / n}
+        for name, s, k in zip(self.sigma_bin_names(), sums[slots.loss_by_sigma], sums[slots.count_by_sigma]):
+            if k > 0:
+                metrics[f"train_loss_by_sigma/{name}"] = s / k
+        grad_norm = sums[slots.grad_norm] / world  # the same on every rank (gradients are all-reduced)
+        if grad_norm > 0:
+            metrics["train/grad_norm"] = grad_norm / hot.acc_steps
+        return metrics
+
     def _flush_logs(self, progress_bar: bool = True) -> None:
         hot = self.hot
         if hot.acc is None or hot.acc_steps == 0:
@@ -343,15 +360,7 @@ class SpoDifyModule(pl.LightningModule):
         acc = hot.acc
         if world > 1:  # every rank flushes at the same steps (acc_steps counts optimiser steps): one all-reduce
             acc = self.trainer.strategy.reduce(acc.clone(), reduce_op="sum")
-        v, slots = acc.tolist(), hot.slots
-        grad_norm = v[slots.grad_norm] / world  # the same on every rank (gradients are all-reduced)
-        n = max(hot.acc_count * world, 1)  # equal batches on every rank (DeviceBatches / DistributedSampler)
-        metrics = {"train/loss": v[slots.LOSS] / n, "train/loss_alpha": v[slots.LOSS_ALPHA] / n, "train/loss_basis": v[slots.LOSS_BASIS] / n}
-        for name, s, k in zip(self.sigma_bin_names(), v[slots.loss_by_sigma], v[slots.count_by_sigma]):
-            if k > 0:
-                metrics[f"train_loss_by_sigma/{name}"] = s / k
-        if grad_norm > 0:
-            metrics["train/grad_norm"] = grad_norm / hot.acc_steps
+        metrics = self._interval_metrics(acc.tolist(), world)
         now = time.perf_counter()
         if hot.t_log is not None:
             rate = hot.acc_steps / (now - hot.t_log)
@@ -410,26 +419,26 @@ class SpoDifyModule(pl.LightningModule):
 
     def on_validation_epoch_start(self) -> None:
         self._val_gen = torch.Generator(device=self.device).manual_seed(int(self.cfg.seed) + 12345)
-        self._val_sums = torch.zeros(4, device=self.device, dtype=torch.float64)
+        self._val_sums = torch.zeros(len(VAL_SUMS), device=self.device, dtype=torch.float64)
 
     @torch.no_grad()
     def validation_step(self, batch: Tensor | list[Tensor], batch_idx: int) -> None:
         y = batch[0] if isinstance(batch, (list, tuple)) else batch
         repeats = max(1, math.ceil(256 / max(1, y.shape[0])))
         terms = self._loss_fn()(self.denoiser, y.repeat(repeats, 1), V=self.V, generator=self._val_gen)
-        self._val_sums += torch.stack(
-            [terms.loss.sum(), terms.loss_alpha.sum(), terms.loss_basis.sum(), torch.tensor(float(terms.loss.numel()), device=self.device)]
-        ).double()
+        sums = {"loss": terms.loss.sum(), "loss_alpha": terms.loss_alpha.sum(), "loss_basis": terms.loss_basis.sum(),
+                "count": torch.tensor(float(terms.loss.numel()), device=self.device)}
+        self._val_sums += torch.stack([sums[name] for name in VAL_SUMS]).double()
 
     def on_validation_epoch_end(self) -> None:
         sums = self._val_sums
         if self._world_size() > 1:  # exact over all ranks' rows (whether every rank saw all rows or a shard)
             sums = self.trainer.strategy.reduce(sums.clone(), reduce_op="sum")
-        s = sums.tolist()
-        if s[3] == 0:
+        s = dict(zip(VAL_SUMS, sums.tolist()))
+        if s["count"] == 0:
             return
         self.log_dict(
-            {"val/loss": s[0] / s[3], "val/loss_alpha": s[1] / s[3], "val/loss_basis": s[2] / s[3]},
+            {f"val/{name}": s[name] / s["count"] for name in VAL_SUMS if name != "count"},
             prog_bar=False,
             on_step=False,
             on_epoch=True,
