@@ -46,9 +46,10 @@ import hashlib
 import json
 import logging
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import scipy.linalg
@@ -462,28 +463,17 @@ def select_representatives(
     clouds and the Chamfer matrix are cached under `cache_dir` (clouds/, chamfer/) keyed by
     the keys; k-means uses `random_state=seed`. Needs 1 <= n < len(candidates).
     """
-    t_start = time.perf_counter()
     if not 1 <= n < len(candidates):
         raise ValueError(f"need 1 <= n < {len(candidates)} representatives, got {n}")
     root = Path(cache_dir) if cache_dir is not None else None
-    timing: dict[str, float] = {}
-    t0 = time.perf_counter()
-
-    def clouds() -> np.ndarray:
-        t = time.perf_counter()
-        X = surface_clouds(keys, load_mesh, n_points, cache_dir=root / "clouds" if root else None, progress=progress)
-        timing["clouds_s"] = time.perf_counter() - t
-        return X
-
-    D, cached = chamfer_matrix(clouds, keys, cache_dir=root / "chamfer" if root else None, n_points=n_points, device=device, progress=progress)
-    timing["chamfer_total_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    dmap = diffusion_maps(D, n_eigenpairs=n_eigenpairs, epsilon=epsilon)
-    timing["diffusion_maps_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    reps, labels = kmeans_representatives(dmap.coordinates, n, seed=seed)
-    timing["kmeans_s"] = time.perf_counter() - t0
-    timing["total_s"] = time.perf_counter() - t_start
+    watch = _Stopwatch()
+    with watch.step("chamfer_total_s"):  # clouds (if not cached) and the matrix
+        D, cached = _candidate_chamfer(keys, load_mesh, n_points, root, device, progress, watch)
+    with watch.step("diffusion_maps_s"):
+        dmap = diffusion_maps(D, n_eigenpairs=n_eigenpairs, epsilon=epsilon)
+    with watch.step("kmeans_s"):
+        reps, labels = kmeans_representatives(dmap.coordinates, n, seed=seed)
+    timing = watch.finish()
     _, digest = selection_inputs(keys, n, seed, n_points, n_eigenpairs, epsilon)
     log.info("selection: %d of %d candidates in %.1f s (%s)", n, len(candidates), timing["total_s"], timing)
     return Selection(
@@ -497,3 +487,35 @@ def select_representatives(
         timing=timing,
         inputs_digest=digest,
     )
+
+
+def _candidate_chamfer(keys: Sequence[str], load_mesh: Callable[[int], "object"], n_points: int, root: Path | None,
+                       device, progress: bool, watch: "_Stopwatch") -> tuple[np.ndarray, bool]:
+    """The candidates' Chamfer matrix, cached under root/chamfer; their clouds (root/clouds) only if it is not."""
+
+    def clouds() -> np.ndarray:
+        with watch.step("clouds_s"):
+            return surface_clouds(keys, load_mesh, n_points, cache_dir=root / "clouds" if root else None, progress=progress)
+
+    return chamfer_matrix(clouds, keys, cache_dir=root / "chamfer" if root else None, n_points=n_points, device=device,
+                          progress=progress)
+
+
+class _Stopwatch:
+    """Seconds per named step, in the order they end, and the total since it was made."""
+
+    def __init__(self) -> None:
+        self.t_start = time.perf_counter()
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def step(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = time.perf_counter() - t0
+
+    def finish(self) -> dict[str, float]:
+        self.seconds["total_s"] = time.perf_counter() - self.t_start
+        return self.seconds
