@@ -106,18 +106,7 @@ def encode_sources(
     processes (0: this process).
     """
     report = EncodeReport()
-    todo: list[tuple[ShapeSource, str]] = []
-    for src in tqdm(sources, desc="encode: index", disable=not progress or len(sources) < 2000, unit="shape"):
-        key = store.key(src.fingerprint())
-        if store.has(key):
-            report.keys[src.id] = key
-            report.reused += 1
-        elif not retry_failures and src.path is not None and (rec := store.failure(key)) is not None:
-            # files only: an embedded shape is cheap to retry, and a failure recorded by an
-            # older spodify or manifold3d must not hide it forever
-            report.failures.append(rec)
-        else:
-            todo.append((src, key))
+    todo = _rows_to_compute(sources, store, report, retry_failures, progress)
     t0 = time.perf_counter()
     bar = tqdm(total=len(todo), desc=f"encode R={store.settings['resolution']}", disable=not progress, unit="mesh")
 
@@ -131,6 +120,34 @@ def encode_sources(
             log.warning("skipped %s: %s", src.label, reason)
         bar.update(1)
 
+    _run_encode_tasks(todo, store, workers, client, handle)
+    bar.close()
+    report.seconds = time.perf_counter() - t0
+    order = {s.id: i for i, s in enumerate(sources)}
+    report.keys = dict(sorted(report.keys.items(), key=lambda kv: order[kv[0]]))
+    return report
+
+
+def _rows_to_compute(sources: Sequence[ShapeSource], store: CoefficientStore, report: EncodeReport, retry_failures: bool,
+                     progress: bool) -> list[tuple[ShapeSource, str]]:
+    """(source, key) of every row to encode; rows in the store and known failures go to `report`."""
+    todo: list[tuple[ShapeSource, str]] = []
+    for src in tqdm(sources, desc="encode: index", disable=not progress or len(sources) < 2000, unit="shape"):
+        key = store.key(src.fingerprint())
+        if store.has(key):
+            report.keys[src.id] = key
+            report.reused += 1
+        elif not retry_failures and src.path is not None and (rec := store.failure(key)) is not None:
+            # files only: an embedded shape is cheap to retry, and a failure recorded by an
+            # older spodify or manifold3d must not hide it forever
+            report.failures.append(rec)
+        else:
+            todo.append((src, key))
+    return todo
+
+
+def _run_encode_tasks(todo: list[tuple[ShapeSource, str]], store: CoefficientStore, workers: int, client, handle) -> None:
+    """`_encode_task` for every (source, key): on Dask, in local processes, or here; `handle` each result."""
     if client is not None and todo and hasattr(client, "get") and not hasattr(client, "submit"):
         client = client.get()  # a LazyClient: start the cluster now that there is work
     if client is not None and todo:
@@ -138,18 +155,14 @@ def encode_sources(
 
         encode_on_dask(client, todo, store, _encode_task, handle)
     elif workers and workers > 0 and len(todo) > 1:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("fork" if platform.system() == "Linux" else "spawn"), initializer=_init_worker) as pool:
+        context = get_context("fork" if platform.system() == "Linux" else "spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker) as pool:
             futures = {pool.submit(_encode_task, src, str(store.root), store.settings): src for src, _ in todo}
             for fut in as_completed(futures):
                 handle(fut.result(), futures[fut])
     else:
         for src, _ in todo:
             handle(_encode_task(src, str(store.root), store.settings), src)
-    bar.close()
-    report.seconds = time.perf_counter() - t0
-    order = {s.id: i for i, s in enumerate(sources)}
-    report.keys = dict(sorted(report.keys.items(), key=lambda kv: order[kv[0]]))
-    return report
 
 
 def report_left_out(failures: Sequence[dict], total: int, label: str, limit: int = 50) -> str:
@@ -350,16 +363,8 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
     if not ok:
         raise RuntimeError(f"no shape of data '{data_cfg.name}' could be encoded; first failures: {report.failures[:3]}")
     candidates, heldout = split_ids(ok, data_cfg.heldout_fraction, data_cfg.seed)
-    settings = store.settings
-    base_key = {
-        "settings": settings,
-        "max_rank": encoder_cfg.max_rank,
-        "select": [data_cfg.select, data_cfg.select_n, data_cfg.seed],
-        "candidates": [report.keys[i] for i in candidates],
-        "heldout": [report.keys[i] for i in heldout],
-    }
-    art_key = hashlib.sha256(json.dumps(base_key, sort_keys=True).encode()).hexdigest()[:12]
-    art_dir = cache_dir / "artifacts" / f"{data_cfg.name}-R{settings['resolution']}-{art_key}"
+    art_dir = artifact_dir_for(cache_dir, data_cfg, encoder_cfg, store.settings, [report.keys[i] for i in candidates],
+                               [report.keys[i] for i in heldout])
     if artifact_is_complete(art_dir):
         return art_dir
     art_dir.mkdir(parents=True, exist_ok=True)
@@ -370,29 +375,58 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
     X = store.matrix([report.keys[i] for i in fit_ids])
     t0 = time.perf_counter()
     client = lazy.get()
+    basis = _fit_basis(X, store, encoder_cfg.max_rank, art_dir / "basis.npy", client, progress)
+    svd_seconds = time.perf_counter() - t0
+    projected_alpha = _project_rows(store, [report.keys[i] for i in projected_ids], basis, art_dir / "basis.npy", client, progress)
+
+    meta = _artifact_meta(data_cfg, encoder_cfg, store, report, ok, fit_ids, len(heldout), projected_ids)
+    meta["svd_seconds"], meta["encode_seconds"] = svd_seconds, report.seconds
+    meta["created"], meta["versions"] = datetime.now(timezone.utc).isoformat(timespec="seconds"), _library_versions()
+    artifact = save_artifact(art_dir, basis, fit_ids, meta, projected_alpha, projected_ids)
+    _write_reports(artifact, X, encoder_cfg, report, progress)
+    return art_dir
+
+
+def artifact_dir_for(cache_dir: Path, data_cfg, encoder_cfg, settings: dict, candidate_keys: list[str], heldout_keys: list[str]) -> Path:
+    """<cache>/artifacts/<data>-R<res>-<hash>: the hash covers the row settings, the rank cap, the
+    selection rule and the rows of both splits, so a changed input never reuses a directory."""
+    base_key = {
+        "settings": settings,
+        "max_rank": encoder_cfg.max_rank,
+        "select": [data_cfg.select, data_cfg.select_n, data_cfg.seed],
+        "candidates": candidate_keys,
+        "heldout": heldout_keys,
+    }
+    art_key = hashlib.sha256(json.dumps(base_key, sort_keys=True).encode()).hexdigest()[:12]
+    return cache_dir / "artifacts" / f"{data_cfg.name}-R{settings['resolution']}-{art_key}"
+
+
+def _fit_basis(X, store: CoefficientStore, max_rank: int, basis_out: Path, client, progress: bool):
+    """The SVD of the fit rows X (streamed; as Dask tasks with a client), V written to basis_out."""
     if client is not None:
         from spodify.pipeline.dask_backend import fit_spectral_basis_dask
 
-        basis = fit_spectral_basis_dask(
-            client, store, X.keys, max_rank=encoder_cfg.max_rank, basis_out=art_dir / "basis.npy", progress=progress
-        )
-    else:
-        basis = fit_spectral_basis(
-            X.columns, n=X.shape[0], m=X.shape[1], max_rank=encoder_cfg.max_rank, basis_out=art_dir / "basis.npy", progress=progress
-        )
-    svd_seconds = time.perf_counter() - t0
-    if projected_ids:  # in blocks of rows: 50k ShapeNet rows at R = 256 are 440 GB
-        H = store.matrix([report.keys[i] for i in projected_ids])
-        if client is not None:
-            from spodify.pipeline.dask_backend import project_dask
+        return fit_spectral_basis_dask(client, store, X.keys, max_rank=max_rank, basis_out=basis_out, progress=progress)
+    return fit_spectral_basis(X.columns, n=X.shape[0], m=X.shape[1], max_rank=max_rank, basis_out=basis_out, progress=progress)
 
-            heldout_alpha = project_dask(client, store, H.keys, art_dir / "basis.npy", progress=progress)
-        else:
-            heldout_alpha = np.concatenate([project(H.rows(a, b), basis.basis) for a, b in column_blocks(H.shape[0], 256)])
-    else:
-        heldout_alpha = np.zeros((0, basis.singular_values.shape[0]))
 
-    meta = {
+def _project_rows(store: CoefficientStore, keys: list[str], basis, basis_path: Path, client, progress: bool) -> np.ndarray:
+    """α = C V of the rows that did not fit the basis, in blocks of rows (50k ShapeNet rows at R = 256 are 440 GB)."""
+    if not keys:
+        return np.zeros((0, basis.singular_values.shape[0]))
+    H = store.matrix(keys)
+    if client is not None:
+        from spodify.pipeline.dask_backend import project_dask
+
+        return project_dask(client, store, H.keys, basis_path, progress=progress)
+    return np.concatenate([project(H.rows(a, b), basis.basis) for a, b in column_blocks(H.shape[0], 256)])
+
+
+def _artifact_meta(data_cfg, encoder_cfg, store: CoefficientStore, report: EncodeReport, ok: list[str], fit_ids: list[str],
+                   num_heldout: int, projected_ids: list[str]) -> dict:
+    """meta.json's record of what built the artifact: configs, row settings, splits, row keys, failures."""
+    settings = store.settings
+    return {
         "data": {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in as_dict(data_cfg).items()},
         "encoder": as_dict(encoder_cfg),
         "row_settings": settings,
@@ -401,18 +435,17 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
         "limiter": settings["limiter"],
         "max_rank": encoder_cfg.max_rank,
         "num_fit": len(fit_ids),
-        "num_heldout": len(heldout),
-        "num_unselected": len(projected_ids) - len(heldout),
+        "num_heldout": num_heldout,
+        "num_unselected": len(projected_ids) - num_heldout,
         "store": str(store.root),
         "row_keys": {"fit": [report.keys[i] for i in fit_ids], "heldout": [report.keys[i] for i in projected_ids]},
         "data_hash": hashlib.sha256("".join(report.keys[i] for i in ok).encode()).hexdigest()[:16],
         "failures": report.failures,
-        "svd_seconds": svd_seconds,
-        "encode_seconds": report.seconds,
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "versions": _library_versions(),
     }
-    artifact = save_artifact(art_dir, basis, fit_ids, meta, heldout_alpha, projected_ids)
+
+
+def _write_reports(artifact: SpectralArtifact, X, encoder_cfg, report: EncodeReport, progress: bool) -> None:
+    """Beside the artifact: the diagnostics (spectrum, error vs d), the pictures, report.json."""
     from spodify.viz.diagnostics import write_diagnostics
 
     write_diagnostics(artifact, X, progress=progress)
@@ -420,5 +453,4 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
         from spodify.viz.pictures import write_artifact_pictures
 
         write_artifact_pictures(artifact)  # basis.png, alpha_pca.png, alpha_tsne.png; never raises
-    atomic_write_json(art_dir / "report.json", {"failures": report.failures, "computed": report.computed, "reused": report.reused})
-    return art_dir
+    atomic_write_json(Path(artifact.root) / "report.json", {"failures": report.failures, "computed": report.computed, "reused": report.reused})
