@@ -23,6 +23,7 @@ import resource
 import statistics
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
 
@@ -94,8 +95,22 @@ def peak_memory_mb(device: torch.device) -> dict[str, float]:
 
 
 def build(cfg: DictConfig, run_dir: Path, logger: bool = True):
-    """The DataModule, LightningModule, callbacks and Trainer of a training config."""
-    dm = SpectralDataModule(
+    """The DataModule, LightningModule (its parts built by `_target_`) and Trainer of a training config."""
+    dm = datamodule_of(cfg)
+    net, optimizer = instantiate_parts(cfg)  # model._target_ (with d), optim._target_ as a partial
+    module = SpoDifyModule(cfg, net, optimizer)
+    if cfg.get("compile"):
+        module.net.model.compile()  # in place: state-dict keys (and checkpoints) stay the same
+    kwargs = {"log_every_n_steps": cfg.monitor.log_every_n_steps, **as_dict(cfg.trainer)}  # conf/trainer/, TrainerConfig
+    tb = TensorBoardLogger(save_dir=str(run_dir), name="tensorboard", version="", default_hp_metric=False) if logger else False
+    # Gradient clipping is the module's (optim.grad_clip, folded into fused AdamW); trainer.gradient_clip_val overrides it.
+    trainer = pl.Trainer(default_root_dir=str(run_dir), logger=tb, callbacks=callbacks_of(cfg, run_dir, kwargs, bool(tb)), **kwargs)
+    return dm, module, trainer
+
+
+def datamodule_of(cfg: DictConfig) -> SpectralDataModule:
+    """α̂ of the run's artifact (artifact_dir, or built from data + encoder under paths.cache_dir)."""
+    return SpectralDataModule(
         d=cfg.d,
         batch_size=cfg.batch_size,
         artifact_dir=cfg.get("artifact_dir"),
@@ -108,28 +123,24 @@ def build(cfg: DictConfig, run_dir: Path, logger: bool = True):
         train_rows=cfg.train_rows,
         alpha_normalization=cfg.alpha_normalization,
     )
-    net, optimizer = instantiate_parts(cfg)  # model._target_ (with d), optim._target_ as a partial
-    module = SpoDifyModule(cfg, net, optimizer)
-    if cfg.get("compile"):
-        module.net.model.compile()  # in place: state-dict keys (and checkpoints) stay the same
+
+
+def callbacks_of(cfg: DictConfig, run_dir: Path, trainer_kwargs: dict[str, Any], logger: bool) -> list[pl.Callback]:
+    """last.ckpt every checkpoint_every_n_steps, the progress bar, the previews, and (with a logger) the lr."""
     m = cfg.monitor
-    kwargs = {"log_every_n_steps": m.log_every_n_steps, **as_dict(cfg.trainer)}  # conf/trainer/, spodify.config.TrainerConfig
     callbacks: list[pl.Callback] = []
-    if kwargs.get("enable_checkpointing", True):
+    if trainer_kwargs.get("enable_checkpointing", True):
         callbacks.append(ModelCheckpoint(dirpath=last_checkpoint(run_dir).parent, save_top_k=0, save_last=True,
                                          every_n_train_steps=cfg.checkpoint_every_n_steps))
-    if kwargs.get("enable_progress_bar", True):
+    if trainer_kwargs.get("enable_progress_bar", True):
         callbacks.append(TQDMProgressBar(refresh_rate=m.progress_refresh_rate))
     if m.preview_every_n_steps and m.preview_every_n_steps > 0:
         callbacks.append(PreviewCallback(m.preview_every_n_steps, m.num_preview_samples, m.preview_sampler_steps,
                                          m.preview_meshes, m.preview_points, m.preview_references,
                                          out_dir=run_dir / "previews", seed=cfg.seed))
-    tb = TensorBoardLogger(save_dir=str(run_dir), name="tensorboard", version="", default_hp_metric=False) if logger else False
-    if tb:
+    if logger:
         callbacks.append(LearningRateMonitor(logging_interval="step"))
-    # Gradient clipping is the module's (optim.grad_clip, folded into fused AdamW); trainer.gradient_clip_val overrides it.
-    trainer = pl.Trainer(default_root_dir=str(run_dir), logger=tb, callbacks=callbacks, **kwargs)
-    return dm, module, trainer
+    return callbacks
 
 
 def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict[str, Any]:
@@ -150,14 +161,39 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     trainer.fit(module, datamodule=dm, ckpt_path=ckpt, weights_only=True if ckpt else None)  # plain data only
     t_end = time.perf_counter()
-    wall = t_end - t0
-    train_time = t_end - module.t_train_start if module.t_train_start is not None else wall
     last = last_checkpoint(run_dir)
     trainer.save_checkpoint(str(last), weights_only=False)  # full state: resumable
+    timing = FitTiming(wall_s=t_end - t0, train_s=t_end - module.t_train_start if module.t_train_start is not None else t_end - t0)
+    result = run_record(cfg, module, trainer, timing, resumed_from=ckpt, checkpoint=last, run_dir=run_dir)
+    if not trainer.is_global_zero:  # DDP: rank 0 reports for all (its ranks hold the same weights)
+        return result
+    atomic_write_json(run_dir / "run.json", result, sort_keys=False)
+    print(f"[train] {result['steps_this_run']} steps in {timing.wall_s:.1f} s ({result['it_per_s'] or 0:.1f} it/s); checkpoint {last}")
+    return result
+
+
+@dataclass(frozen=True)
+class FitTiming:
+    """wall_s: trainer.fit from the call (artifact build and set-up included); train_s: from the first step."""
+
+    wall_s: float
+    train_s: float
+
+
+IT_PER_S_DEFINITION = (
+    "median over logging intervals of optimiser steps per second (robust to the intervals holding a validation or "
+    "preview); overall = steps / train_time_s (from the first step, so validation and previews included); "
+    "wall_time_s also counts building the artifact and set-up"
+)
+
+
+def run_record(cfg: DictConfig, module: SpoDifyModule, trainer: pl.Trainer, timing: FitTiming, resumed_from: Optional[str],
+               checkpoint: Path, run_dir: Path) -> dict[str, Any]:
+    """run.json: the settings that name the run, its size, speed, memory, artifact and checkpoint."""
     steps = int(trainer.global_step) - module.start_step
-    rates = module.interval_rates
-    info = module.info
-    result = {
+    rates, info, train_s = module.interval_rates, module.info, timing.train_s
+    overall = steps / train_s if train_s > 0 else None
+    return {
         "d": int(cfg.d),
         "lambda": float(cfg.loss["lambda"]),
         "basis_mode": str(cfg.loss.basis_mode),
@@ -167,21 +203,19 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict[str, Any]:
         "batch_size": int(cfg.batch_size),
         "global_step": int(trainer.global_step),
         "steps_this_run": steps,
-        "resumed_from": ckpt,
-        "wall_time_s": wall,
-        "train_time_s": train_time,
-        "it_per_s": statistics.median(rates) if rates else (steps / train_time if train_time > 0 else None),
-        "it_per_s_overall": steps / train_time if train_time > 0 else None,
-        "it_per_s_definition": "median over logging intervals of optimiser steps per second (robust to the intervals "
-        "holding a validation or preview); overall = steps / train_time_s (from the first step, so validation and "
-        "previews included); wall_time_s also counts building the artifact and set-up",
+        "resumed_from": resumed_from,
+        "wall_time_s": timing.wall_s,
+        "train_time_s": train_s,
+        "it_per_s": statistics.median(rates) if rates else overall,
+        "it_per_s_overall": overall,
+        "it_per_s_definition": IT_PER_S_DEFINITION,
         "peak_memory": peak_memory_mb(module.device),
         "device": str(module.device),
         "torch_threads": torch.get_num_threads(),
         "artifact_dir": info.get("artifact_dir"),
         "artifact_hash": info.get("artifact_hash"),
         "sigma_data": info.get("sigma_data"),
-        "checkpoint": str(last.resolve()),
+        "checkpoint": str(checkpoint.resolve()),
         "run_dir": str(run_dir.resolve()),
         "interrupted": bool(trainer.interrupted),
         "world_size": int(trainer.world_size),
@@ -191,11 +225,6 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict[str, Any]:
         "command": " ".join(sys.argv),
         "pid": os.getpid(),
     }
-    if not trainer.is_global_zero:  # DDP: rank 0 reports for all (its ranks hold the same weights)
-        return result
-    atomic_write_json(run_dir / "run.json", result, sort_keys=False)
-    print(f"[train] {steps} steps in {wall:.1f} s ({result['it_per_s'] or 0:.1f} it/s); checkpoint {last}")
-    return result
 
 
-__all__ = ["train", "build", "resolve_ckpt_path", "run_dir_of", "peak_rss_mb"]
+__all__ = ["train", "build", "callbacks_of", "datamodule_of", "run_record", "resolve_ckpt_path", "run_dir_of", "peak_rss_mb"]
