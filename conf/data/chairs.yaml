@@ -1,7 +1,7 @@
 # Embedded default: procedural chairs (4 legs / pedestal / sled, arms, slatted or solid backs).
 # 10 000 chairs: 1000 held out (references, validation), the basis fitted on 1000 random ones of the
 # other 9000 (the paper's n = 1000), every one of the 9000 projected onto it (α = C V) and trained on
-# (train.yaml: train_rows=all). On 900 rows the denoiser does no better than a Gaussian fitted to α
+# (TrainConfig: train_rows=all). On 900 rows the denoiser does no better than a Gaussian fitted to α
 # (docs/generator.md); the paper's own setting is experiment=paper_data (1000 chairs, fit rows only).
 # Encoding 10 000 chairs at 64³: ~0.2 s per chair and process at light load (once; cached in the store).
 name: chairs

@@ -22,7 +22,7 @@ from torch import Tensor, nn
 
 from spodify.config import ModelConfig
 
-_DEFAULT = ModelConfig()  # the defaults live in one place: config.ModelConfig (conf/model/mlp.yaml mirrors it)
+_DEFAULT = ModelConfig()  # the defaults live in one place: config.ModelConfig (model=mlp selects them as they are)
 
 
 class FourierFeatures(nn.Module):
