@@ -178,6 +178,8 @@ def test_evaluate_two_folders(sweep, world, tmp_path):
         ("train.py", "encoder.limiter=tanhh", "encoder.limiter='tanhh' is not one of: tanh, clip, none"),
         ("generate.py", "mode=reconstruct d=0", "d=0 is outside the allowed range [1, inf]"),
         ("evaluate.py", "normalization=unit_ball samples=a references=b", "normalization='unit_ball' is not one of: unit_cube, unit_sphere"),
+        ("train.py", "+experiment=paper_data", "+experiment=paper_data: 'experiment' is in train.yaml's defaults list, so drop the '+'"),
+        ("train.py", "trainer.max_step=5", "Key 'max_step' not in 'TrainerConfig'"),
     ],
 )
 def test_bad_settings_fail_at_start_naming_the_key(world, tmp_path, script, override, named):
