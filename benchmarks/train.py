@@ -77,8 +77,8 @@ def worker(spec: dict) -> dict:
     cfg.compile = spec.get("compile", False)
     cfg.monitor.preview_every_n_steps = 0
     warmup, steps = spec.get("warmup", 20), spec["steps"]
-    cfg.trainer = {"max_steps": warmup + steps, "limit_val_batches": 0, "enable_checkpointing": False,
-                   "enable_progress_bar": False, "accelerator": spec.get("accelerator", "auto")}
+    cfg.trainer.merge_with({"max_steps": warmup + steps, "limit_val_batches": 0, "enable_checkpointing": False,
+                    "enable_progress_bar": False, "accelerator": spec.get("accelerator", "auto")})
     times: dict[str, float] = {}
 
     class Timer(pl.Callback):
@@ -123,7 +123,7 @@ def plain_worker(spec: dict) -> dict:
     cfg = OmegaConf.structured(TrainConfig)
     dm = SpectralDataModule(512, 32, artifact_dir=spec["artifact"])
     dm.setup("fit")
-    module = SpoDifyModule(cfg)
+    module = SpoDifyModule.from_config(cfg)
     module.set_data_stats(dm.normalizer, dm.sigma_data, {"m": dm.num_coefficients})
     opt = module.configure_optimizers()
     batches = iter(())

@@ -13,6 +13,7 @@ the run's full config (whose `model` node names the network by `_target_`).
 from __future__ import annotations
 
 import importlib
+from dataclasses import fields
 from pathlib import Path
 from typing import Any, Optional
 
@@ -20,25 +21,22 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from spodify.config import SamplerConfig
+from spodify.device import resolve_device
 from spodify.diffusion.edm import EDMPrecond
 from spodify.diffusion.normalize import AlphaNormalizer
 from spodify.diffusion.sampling import invert, sample
 
 CHECKPOINT_KEY = "spodify"
-SAMPLER_KEYS = ("num_steps", "sigma_min", "sigma_max", "rho", "S_churn", "S_min", "S_max", "S_noise")
-
-
-def resolve_device(device: str | torch.device | None = "auto") -> torch.device:
-    """"auto" (or None): CUDA when available, else the CPU; otherwise torch.device(device)."""
-    if device is None or (isinstance(device, str) and device == "auto"):
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+SAMPLER_KEYS = tuple(f.name for f in fields(SamplerConfig))  # num_steps, sigma_min, …, S_noise
 
 
 def build_network(model_cfg: dict, d: int) -> nn.Module:
     """The raw network F named by a model config's `_target_`, built with `d` and the other keys.
 
-    The same as `hydra.utils.instantiate(model_cfg, d=d)` for a flat config, without Hydra.
+    Training builds it with `hydra.utils.instantiate(model_cfg, d=d)`; this is the same call for
+    a flat config, without Hydra, so a checkpoint loads with torch only (tests/test_module.py
+    holds the two to the same weights).
     """
     kwargs = {k: v for k, v in dict(model_cfg).items() if k != "_target_"}
     module_name, _, cls_name = str(model_cfg["_target_"]).rpartition(".")
@@ -153,4 +151,4 @@ class Generator:
         return invert(self.net, y, progress=progress, **kw).cpu()
 
 
-__all__ = ["Generator", "CHECKPOINT_KEY", "build_network", "check_artifact_hash", "last_checkpoint", "load_checkpoint", "resolve_device", "sampler_kwargs"]
+__all__ = ["Generator", "CHECKPOINT_KEY", "build_network", "check_artifact_hash", "last_checkpoint", "load_checkpoint", "sampler_kwargs"]
