@@ -9,11 +9,15 @@ do not see: shapes that decode in one piece. Three tables, each optional:
   plus ``temperature`` (latents × t).
 * ``--truncate K …``: samples and the oracle decoded from their first K features (the rest
   set to the training mean): where in the spectrum the breaks are.
+* ``--renoise S …``: held-out shapes noised to σ = S (in α̂) and sampled back down to 0 by the
+  model (SDEdit): small S tests the model's fine denoising, large S its choice of the coarse
+  shape; where the share drops is the noise range that breaks the samples.
 * ``--ceilings``: the same share for rows that are not generated — the basis's fit rows,
   projected training rows, held-out chairs projected onto the basis, and the oracle with
   Gaussian noise of a given size per feature in α̂.
 
     python benchmarks/connectivity.py outputs/train/<run> --sampler --truncate 512 256 192 --ceilings
+    python benchmarks/connectivity.py <run> --renoise 0.02 0.1 0.3 1 3 80 --samples 100
     python benchmarks/connectivity.py <run> --sampler-settings '{"num_steps": 32}' '{"S_churn": 40, "S_min": 0.05, "S_max": 50, "S_noise": 1.003}'
 """
 
@@ -27,6 +31,7 @@ import numpy as np
 import torch
 
 from spodify.diffusion.generator import Generator, last_checkpoint
+from spodify.diffusion.sampling import sample_heun, sigmas
 from spodify.encoder.artifact import SpectralArtifact
 from spodify.encoder.decode import SpectralDecoder
 from spodify.metrics.mesh_quality import mesh_quality
@@ -72,6 +77,7 @@ def main() -> None:
     ap.add_argument("--sampler", action="store_true", help="the default sweep of sampler settings")
     ap.add_argument("--sampler-settings", nargs="*", default=None, help="JSON objects instead of the default sweep")
     ap.add_argument("--truncate", nargs="*", type=int, default=[], help="decode from the first K features")
+    ap.add_argument("--renoise", nargs="*", type=float, default=[], help="σ levels for the held-out SDEdit test")
     ap.add_argument("--ceilings", action="store_true")
     ap.add_argument("--noise", nargs="*", type=float, default=[0.02, 0.05, 0.1, 0.2], help="per-feature noise in α̂ for --ceilings")
     args = ap.parse_args()
@@ -111,6 +117,23 @@ def main() -> None:
             cut = lambda x: np.concatenate([x[:, :k], np.broadcast_to(mean[k:], (len(x), gen.d - k))], axis=1)  # noqa: E731
             rows.append([k, score(dec, cut(samples))["single %"], score(dec, cut(oracle))["single %"]])
         table("decoded from the first K features (the rest = training mean)", ["K", "samples single %", "oracle single %"], rows)
+
+    if args.renoise:
+        held = art.heldout_features[: min(args.samples, art.num_heldout), : gen.d]
+        y = torch.as_tensor(gen.normalizer.normalize(held), dtype=torch.float64)
+        kw = gen.sampler
+        schedule = sigmas(kw["num_steps"], kw["sigma_min"], kw["sigma_max"], kw["rho"])
+        noise = torch.Generator().manual_seed(args.seed)
+        q0 = score(dec, held)
+        rows = [[0.0, q0["single %"], q0["components"], 0.0]]
+        for s in args.renoise:
+            steps = torch.cat([torch.tensor([s], dtype=torch.float64), schedule[schedule < s]])
+            with torch.no_grad():
+                out = sample_heun(gen.net, y + s * torch.randn(y.shape, generator=noise, dtype=torch.float64), steps)
+            q = score(dec, gen.normalizer.denormalize(out.cpu().numpy()))
+            moved = float(torch.linalg.vector_norm(out.cpu() - y, dim=1).median())
+            rows.append([s, q["single %"], q["components"], moved])
+        table(f"{len(held)} held-out shapes noised to σ and sampled back by the model", ["σ", "single %", "components", "median ‖α̂_out − α̂_in‖"], rows)
 
     if args.ceilings:
         n = args.samples
