@@ -99,6 +99,26 @@ def test_nearest_neighbours_are_the_true_ones(surface_clouds):
             assert evals < 2048 * 2048 / 2  # it did prune (both directions brute force: 8.4M)
 
 
+def test_minima_are_brute_force_for_unequal_leaf_counts():
+    """Clouds of different sizes (1 to 128 leaves; one or two 64-leaf candidate words, a
+    tree of B shallower or deeper than A's): the per-point minima of both directions equal
+    float32 brute force bit for bit."""
+    rng = np.random.default_rng(11)
+    sizes = [1, 5, 16, 17, 100, 1000, 1500, 2048]
+    clouds = [(rng.random((p, 3)) - 0.5).astype(np.float32) for p in sizes]
+    for a, b in [(0, 7), (7, 0), (1, 4), (4, 6), (6, 4), (2, 3), (5, 7), (7, 5), (7, 7)]:
+        ia, ib = cloud_index(clouds[a][None]), cloud_index(clouds[b][None])
+        LA, LB = len(ia.starts) - 1, len(ib.starts) - 1
+        ba, bb = np.empty(16 * LA, np.float32), np.empty(16 * LB, np.float32)
+        gap, cand = np.empty(max(LA, LB), np.float32), np.empty(max(LA, LB), np.int64)
+        nn_kernels.pair_chamfer(ia.pts[0], ia.nodes[0], ia.starts, ib.pts[0], ib.nodes[0], ib.starts, ba, bb, gap, cand)
+        A, B = ia.pts[0].T, ib.pts[0].T  # slots, padding included (it repeats real points)
+        diff = A[:, None, :] - B[None, :, :]
+        d = (diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]) + diff[..., 2] * diff[..., 2]
+        np.testing.assert_array_equal(ba, d.min(axis=1))
+        np.testing.assert_array_equal(bb, d.min(axis=0))
+
+
 def test_kdtree_matches_float64_brute_force_on_random_clouds():
     rng = np.random.default_rng(0)
     X = (rng.random((5, 300, 3)) - 0.5).astype(np.float32)

@@ -14,13 +14,15 @@ children of ``k`` at ``2k``, ``2k + 1``, leaf ``l`` at ``L + l``).
 One pair (A, B) is two directions; A -> B, for every leaf i of A (``ba`` the current
 minima of its points, ``bound`` their maximum):
 
-1. the squared box gap from leaf i to every leaf box of B (one vectorised loop);
-2. seed: the leaf of B reached by descending B's tree towards the nearer box centre
-   gives every point a first minimum and ``bound`` a finite value;
-3. candidates: the leaves of B whose gap is below ``bound`` (a branch-free compaction);
+1. seed: the leaf of B reached by descending B's tree towards the nearer box centre
+   (branch-free) gives every point a first minimum and ``bound`` a finite value;
+2. the squared box gap from leaf i to every leaf box of B, and in the same vectorised
+   loop a bitmask (64 leaves per int64 word) of the leaves whose gap is below ``bound``;
+3. candidates: the set bits, lowest first (count-trailing-zeros), the seed's word first;
 4. for each candidate still below the (shrinking) ``bound``: the gap from each of the
    16 points to the leaf's box is compared with that point's own minimum, and only if
-   some point could improve is the 16 x 16 block of distances computed.
+   some point could improve is the 16 x 16 block of distances computed; the block
+   returns the new ``bound``.
 
 Exactness: a skipped leaf's box is at least ``g`` (leaf gap, or a point's own gap) from
 the points it was skipped for, and ``g`` is not below their minima. Gaps are computed in
@@ -29,10 +31,18 @@ the points' dtype with the same operations in the same order as a distance
 in the box ``|a_c - b_c| >= t_c`` exactly, and IEEE rounding is monotone, so every
 *computed* distance to the box is ``>=`` the computed gap: no skipped candidate could
 have lowered a computed minimum, and the minima equal brute force in the same
-arithmetic bit for bit (tests/test_chamfer_engine.py checks it). The block loop (16 x
-16 distances, no branch, no store in the inner loop, leaf views so that indices need no
-wraparound checks) is the form LLVM vectorises; a store or a branch per point in it made
-it several times slower, as did 8-point blocks (their fully unrolled loops stay scalar).
+arithmetic bit for bit (tests/test_chamfer_engine.py checks it). The seed and the order
+of the candidates change which blocks are computed, never a minimum.
+
+Code generation (measured; docs/performance.md): the block loop (16 x 16 distances, no
+branch, no store in the inner loop, leaf views so that indices need no wraparound
+checks) is the form LLVM vectorises; a store or a branch per point in it made it several
+times slower, as did 8-point blocks (their fully unrolled loops stay scalar). The entry
+points ask LLVM for 512-bit vectors (:func:`_wide_vectors`): one register holds a leaf's
+16 float32 coordinates, which LLVM's default 256-bit preference on AVX-512 CPUs split
+in two. Small reductions are written so that they vectorise: the per-point test ORs
+32-bit flags, the bound is a tree of ``llvm.maxnum`` (a chain of 15 scalar ``max``
+took a sixth of the time).
 """
 
 from __future__ import annotations
@@ -41,11 +51,36 @@ import math
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 
 # nnan/ninf/nsz let LLVM vectorise the min reductions (inputs are checked finite);
 # no reassociation, so sums are summed in order.
 _JIT = dict(nogil=True, cache=True, error_model="numpy", fastmath={"nnan", "ninf", "nsz"})
 S = 16  # slots per leaf: a compile-time trip count, so the distance loops are unrolled and vectorised
+
+
+@intrinsic
+def _wide_vectors(typingctx):
+    """Ask LLVM to vectorise the calling function with 512-bit registers where the CPU
+    has them (``"prefer-vector-width"="512"``). LLVM's tuning for AVX-512 Intel CPUs
+    prefers 256-bit vectors (a clock-frequency heuristic of the first AVX-512
+    generations), which leaves half of every register unused in the 16-lane loops here.
+    Only the instruction selection changes: the operations, their order and their IEEE
+    rounding are the same, so the results are bit for bit those of the 256-bit code. On a
+    CPU without AVX-512 the attribute is a no-op. llvmlite's attribute set accepts only
+    the attributes it knows, so the string attribute is added through ``set.add``; if that
+    ever fails the function is compiled with LLVM's default width."""
+
+    def codegen(context, builder, sig, args):
+        try:
+            set.add(builder.function.attributes, '"prefer-vector-width"="512"')
+        except Exception:  # pragma: no cover - an llvmlite without a set-based attribute list
+            pass
+        return context.get_dummy_value()
+
+    return types.none(), codegen
 
 
 def leaf_starts(p: int, leaf_size: int) -> np.ndarray:
@@ -57,6 +92,32 @@ def leaf_starts(p: int, leaf_size: int) -> np.ndarray:
     while max(e - s for s, e in segs) > leaf_size:
         segs = [part for s, e in segs for part in ((s, s + (e - s) // 2), (s + (e - s) // 2, e))]
     return np.array([s for s, _ in segs] + [p], dtype=np.int64)
+
+
+@intrinsic
+def _ctz(typingctx, x):
+    """Index of the lowest set bit of a non-zero int64 (llvm.cttz)."""
+    if not (isinstance(x, types.Integer) and x.bitwidth == 64):
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.cttz(args[0], ir.Constant(ir.IntType(1), 0))
+
+    return x(x), codegen
+
+
+@intrinsic
+def _fmax(typingctx, a, b):
+    """max of two floats as llvm.maxnum, which LLVM's SLP pass vectorises (the select
+    that ``max`` lowers to stayed a chain of scalar ``vmaxss``). No NaN reaches it."""
+    if not (isinstance(a, types.Float) and a == b):
+        return None
+
+    def codegen(context, builder, sig, args):
+        fn = builder.module.declare_intrinsic("llvm.maxnum", [args[0].type], fnty=ir.FunctionType(args[0].type, [args[0].type] * 2))
+        return builder.call(fn, args)
+
+    return a(a, b), codegen
 
 
 @nb.njit(**_JIT)
@@ -125,19 +186,31 @@ def build_index(X, starts, pts, node) -> None:
 
 
 @nb.njit(inline="always", **_JIT)
-def _leaf_max(v, leaf) -> float:
-    m = v[leaf * S]
-    for t in range(1, S):
-        m = max(m, v[leaf * S + t])
-    return m
+def _max16(v) -> float:
+    """max of v[0:16] as a tree of llvm.maxnum (4 dependent steps, vectorised; a chain of
+    15 scalar max took a sixth of the kernel's time)."""
+    a0 = _fmax(v[0], v[8])
+    a1 = _fmax(v[1], v[9])
+    a2 = _fmax(v[2], v[10])
+    a3 = _fmax(v[3], v[11])
+    a4 = _fmax(v[4], v[12])
+    a5 = _fmax(v[5], v[13])
+    a6 = _fmax(v[6], v[14])
+    a7 = _fmax(v[7], v[15])
+    b0 = _fmax(a0, a4)
+    b1 = _fmax(a1, a5)
+    b2 = _fmax(a2, a6)
+    b3 = _fmax(a3, a7)
+    return _fmax(_fmax(b0, b2), _fmax(b1, b3))
 
 
 @nb.njit(inline="always", **_JIT)
-def _rows(ap, bp, i, j, ba) -> int:
+def _rows(ap, bp, i, j, ba) -> float:
     """Lower ``ba`` of the S points of A's leaf i by their distances to the S points of
-    B's leaf j. Written so that LLVM vectorises the loop over A's points (8 lanes of
-    float32): leaf views (indices from ``range(S)`` need no wraparound checks), no
-    branch in the loop, and the inner loop only loads and reduces. Returns S * S."""
+    B's leaf j (S * S distances). Written so that LLVM vectorises the loop over A's
+    points (16 lanes of float32 with :func:`_wide_vectors`): leaf views (indices from
+    ``range(S)`` need no wraparound checks), no branch in the loop, and the inner loop
+    only loads and reduces. Returns the leaf's new bound, the largest of its minima."""
     bx = bp[0, j * S : j * S + S]
     by = bp[1, j * S : j * S + S]
     bz = bp[2, j * S : j * S + S]
@@ -158,7 +231,7 @@ def _rows(ap, bp, i, j, ba) -> int:
             if d < m:
                 m = d
         mm[s] = m
-    return S * S
+    return _max16(mm)
 
 
 @nb.njit(inline="always", **_JIT)
@@ -172,25 +245,25 @@ def _slot_mean(v, starts) -> float:
 
 
 @nb.njit(inline="always", **_JIT)
-def _cdist2(anode, p, bnode, q) -> float:
-    """Squared distance (float64) between the centres of A's node p and B's node q, x4."""
-    d = 0.0
-    for c in range(3):
-        t = (np.float64(anode[c, p]) + np.float64(anode[3 + c, p])) - (np.float64(bnode[c, q]) + np.float64(bnode[3 + c, q]))
-        d += t * t
-    return d
-
-
-@nb.njit(inline="always", **_JIT)
 def _descend(anode, p, bnode, LB) -> int:
-    """The leaf of B reached from the root by always taking the child whose box centre
-    is nearer to the centre of A's node p."""
+    """The leaf (heap index) of B reached from the root by always taking the child whose
+    box centre is nearer to the centre of A's node p: doubled centres in the boxes'
+    dtype (the seed only sets a first bound, so its rounding does not matter), the
+    choice as an index increment, not a branch."""
+    cx = anode[0, p] + anode[3, p]
+    cy = anode[1, p] + anode[4, p]
+    cz = anode[2, p] + anode[5, p]
     q = 1
     while q < LB:
-        if _cdist2(anode, p, bnode, 2 * q) <= _cdist2(anode, p, bnode, 2 * q + 1):
-            q = 2 * q
-        else:
-            q = 2 * q + 1
+        l = 2 * q
+        r = l + 1
+        lx = (bnode[0, l] + bnode[3, l]) - cx
+        ly = (bnode[1, l] + bnode[4, l]) - cy
+        lz = (bnode[2, l] + bnode[5, l]) - cz
+        rx = (bnode[0, r] + bnode[3, r]) - cx
+        ry = (bnode[1, r] + bnode[4, r]) - cy
+        rz = (bnode[2, r] + bnode[5, r]) - cz
+        q = l + ((rx * rx + ry * ry + rz * rz) < (lx * lx + ly * ly + lz * lz))
     return q
 
 
@@ -210,7 +283,7 @@ def _any_closer(ap, i, ba, bnode, k) -> bool:
     az = ap[2, i * S : i * S + S]
     mm = ba[i * S : i * S + S]
     z0 = xlo - xlo
-    c = 0
+    c = np.int32(0)
     for s in range(S):
         x = ax[s]
         y = ay[s]
@@ -218,14 +291,15 @@ def _any_closer(ap, i, ba, bnode, k) -> bool:
         tx = max(max(xlo - x, x - xhi), z0)
         ty = max(max(ylo - y, y - yhi), z0)
         tz = max(max(zlo - z, z - zhi), z0)
-        c += (tx * tx + ty * ty + tz * tz) < mm[s]
-    return c > 0
+        c |= np.int32((tx * tx + ty * ty + tz * tz) < mm[s])
+    return c != 0
 
 
 @nb.njit(inline="always", **_JIT)
 def _direction(ap, anode, LA, bp, bnode, LB, ba, gap, cand) -> int:
     """``ba[k] = min_b |a_k - b|^2`` for every slot k of A (steps 1-4 of the module
-    docstring); ``gap (LB,)``, ``cand (LB,)`` scratch. Returns the distances computed."""
+    docstring); ``gap (LB,)``, ``cand (>= ceil(LB / 64),)`` int64 scratch. Returns the
+    distances computed."""
     bxlo = bnode[0, LB : 2 * LB]
     bylo = bnode[1, LB : 2 * LB]
     bzlo = bnode[2, LB : 2 * LB]
@@ -233,6 +307,8 @@ def _direction(ap, anode, LA, bp, bnode, LB, ba, gap, cand) -> int:
     byhi = bnode[4, LB : 2 * LB]
     bzhi = bnode[5, LB : 2 * LB]
     evals = 0
+    NW = (LB + 63) // 64  # candidate bitmask words
+    WL = min(LB, 64)  # leaves per word
     for i in range(LA):
         axlo = anode[0, LA + i]
         aylo = anode[1, LA + i]
@@ -241,27 +317,40 @@ def _direction(ap, anode, LA, bp, bnode, LB, ba, gap, cand) -> int:
         ayhi = anode[4, LA + i]
         azhi = anode[5, LA + i]
         z0 = axlo - axlo
-        for j in range(LB):  # 1. box gaps to every leaf of B (vectorised)
-            tx = max(max(bxlo[j] - axhi, axlo - bxhi[j]), z0)
-            ty = max(max(bylo[j] - ayhi, aylo - byhi[j]), z0)
-            tz = max(max(bzlo[j] - azhi, azlo - bzhi[j]), z0)
-            gap[j] = tx * tx + ty * ty + tz * tz
-        j0 = _descend(anode, LA + i, bnode, LB) - LB  # 2. seed
+        j0 = _descend(anode, LA + i, bnode, LB) - LB  # 1. seed
         for t in range(S):
             ba[i * S + t] = math.inf
-        evals += _rows(ap, bp, i, j0, ba)
-        bound = _leaf_max(ba, i)
-        gap[j0] = math.inf
-        n = 0
-        for j in range(LB):  # 3. candidates, branch-free
-            cand[n] = j
-            n += gap[j] < bound
-        for k in range(n):  # 4. leaf gap, then per-point gaps, then the 16 x 16 block
-            j = cand[k]
-            if gap[j] >= bound or not _any_closer(ap, i, ba, bnode, LB + j):
-                continue
-            evals += _rows(ap, bp, i, j, ba)
-            bound = _leaf_max(ba, i)
+        bound = _rows(ap, bp, i, j0, ba)
+        evals += S * S
+        for w in range(NW):  # 2. box gaps to every leaf of B, bitmask of those below bound (vectorised)
+            gw = gap[w * WL : w * WL + WL]
+            xlo = bxlo[w * WL : w * WL + WL]
+            ylo = bylo[w * WL : w * WL + WL]
+            zlo = bzlo[w * WL : w * WL + WL]
+            xhi = bxhi[w * WL : w * WL + WL]
+            yhi = byhi[w * WL : w * WL + WL]
+            zhi = bzhi[w * WL : w * WL + WL]
+            bits = np.int64(0)
+            for t in range(WL):
+                tx = max(max(xlo[t] - axhi, axlo - xhi[t]), z0)
+                ty = max(max(ylo[t] - ayhi, aylo - yhi[t]), z0)
+                tz = max(max(zlo[t] - azhi, azlo - zhi[t]), z0)
+                g = tx * tx + ty * ty + tz * tz
+                gw[t] = g
+                bits |= np.int64(g < bound) << t
+            cand[w] = bits
+        cand[j0 // WL] &= ~(np.int64(1) << (j0 % WL))
+        w0 = j0 // WL
+        for ww in range(NW):  # 3. candidates: the seed's word first, lowest leaf first
+            w = w0 ^ ww
+            bits = cand[w]
+            while bits != 0:
+                j = w * WL + _ctz(bits)
+                bits &= bits - 1
+                if gap[j] >= bound or not _any_closer(ap, i, ba, bnode, LB + j):  # 4.
+                    continue
+                bound = _rows(ap, bp, i, j, ba)
+                evals += S * S
     return evals
 
 
@@ -275,6 +364,7 @@ def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand) -> tuple:
     ``ba`` / ``bb`` hold every slot's squared nearest-neighbour distance. Returns
     ``(CD, distances computed)``.
     """
+    _wide_vectors()
     LA = asrt.shape[0] - 1
     LB = bsrt.shape[0] - 1
     evals = _direction(ap, anode, LA, bp, bnode, LB, ba, gap, cand)
@@ -286,6 +376,7 @@ def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand) -> tuple:
 def chamfer_pairs(apts, anode, asrt, bpts, bnode, bsrt, ii, jj, out) -> int:
     """``out[k] = CD(A[ii[k]], B[jj[k]])`` for a list of pairs; returns the distances
     computed. ``apts (N, 3, L S)``, ``anode (N, 6, 2L)``; B likewise, same dtype."""
+    _wide_vectors()
     LA = asrt.shape[0] - 1
     LB = bsrt.shape[0] - 1
     ba = np.empty(LA * S, apts.dtype)
