@@ -10,6 +10,7 @@ from scipy.spatial.distance import cdist
 
 import spodify.metrics.nn_kernels as nn_kernels
 from spodify.metrics import cloud_index, generation_metrics, novelty, pairwise_chamfer, sample_surface
+from spodify.metrics.chamfer import _tile_size, _tiles
 from spodify.metrics.nn_kernels import leaf_starts
 
 torch.set_num_threads(1)
@@ -156,13 +157,26 @@ def test_kdtree_and_torch_agree_to_float_rounding(surface_clouds):
     assert np.all(np.diag(pairwise_chamfer(surface_clouds, perm, engine="kdtree", progress=False)) == 0.0)
 
 
+def test_tiles_cover_the_matrix_once_and_balance_small_matrices():
+    for n, m, sym in [(40, 40, False), (70, 40, False), (70, 70, True), (500, 500, True), (3, 1, False), (2, 2, True)]:
+        tiles = _tiles(n, m, sym, _tile_size(n, m, sym))
+        seen = np.zeros((n, m), int)
+        for _, _, ii, jj in tiles:
+            seen[ii, jj] += 1
+        want = np.triu(np.ones((n, m), int), 1) if sym else np.ones((n, m), int)
+        assert np.array_equal(seen, want)
+    assert _tile_size(500, 500, False) == 32 and len(_tiles(40, 40, False, _tile_size(40, 40, False))) == 16
+
+
 def test_threads_tiles_and_index_slices_give_the_same_matrix():
     rng = np.random.default_rng(5)
     X = (rng.random((70, 64, 3)) - 0.5).astype(np.float32)  # 70 clouds: several 32-cloud tiles
     one = pairwise_chamfer(X, engine="kdtree", threads=1, progress=False)
     two = pairwise_chamfer(X, engine="kdtree", threads=2, progress=False)
     assert np.array_equal(one, two)
-    ix = cloud_index(X)
+    ix = cloud_index(X, threads=1)
+    ix2 = cloud_index(X, threads=2)  # two chunks of clouds built by two threads
+    assert np.array_equal(ix.pts, ix2.pts) and np.array_equal(ix.nodes, ix2.nodes)
     np.testing.assert_array_equal(pairwise_chamfer(ix[:33], ix[33:], progress=False), one[:33, 33:])
     np.testing.assert_array_equal(pairwise_chamfer(ix[np.array([5, 2])], ix[:3], progress=False), one[[5, 2]][:, :3])
     with pytest.raises(ValueError, match="torch engine"):
@@ -175,6 +189,7 @@ def test_kdtree_resumes_from_tiles_and_caches_the_matrix(tmp_path, monkeypatch):
     rng = np.random.default_rng(6)
     X = (rng.random((70, 48, 3)) - 0.5).astype(np.float32)
     Y = (rng.random((40, 48, 3)) - 0.5).astype(np.float32)
+    assert len(_tiles(70, 40, False, _tile_size(70, 40, False))) == 15
     ref = pairwise_chamfer(X, Y, engine="kdtree", progress=False)
     real = nn_kernels.chamfer_pairs
     calls = []
@@ -182,7 +197,7 @@ def test_kdtree_resumes_from_tiles_and_caches_the_matrix(tmp_path, monkeypatch):
     def flaky(*a):
         calls.append(1)
         if len(calls) == 4:
-            raise KeyboardInterrupt  # killed during the 4th of 6 tiles
+            raise KeyboardInterrupt  # killed during the 4th of 15 tiles (14 x 14 clouds)
         return real(*a)
 
     monkeypatch.setattr(nn_kernels, "chamfer_pairs", flaky)
@@ -192,7 +207,7 @@ def test_kdtree_resumes_from_tiles_and_caches_the_matrix(tmp_path, monkeypatch):
     calls.clear()
     monkeypatch.setattr(nn_kernels, "chamfer_pairs", lambda *a: (calls.append(1), real(*a))[1])
     D = pairwise_chamfer(X, Y, resume_dir=tmp_path, threads=2, progress=False)
-    assert len(calls) == 3 and np.array_equal(D, ref)  # only the three missing tiles
+    assert len(calls) == 12 and np.array_equal(D, ref)  # only the twelve missing tiles
     assert not list(tmp_path.glob("*.parts")) and len(list(tmp_path.glob("*.npy"))) == 1
     # finished: no computation at all; other clouds: another matrix
     monkeypatch.setattr(nn_kernels, "chamfer_pairs", lambda *a: 1 / 0)

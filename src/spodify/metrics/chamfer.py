@@ -26,10 +26,12 @@ in the clouds' dtype, and the two means are summed in float64. For float32 cloud
 additions of non-negative terms two more, so ``|d~ - d| <= 5u d = 3e-7 d``; the engine's
 minima are those of float32 brute force, so every per-point minimum, and hence the CD,
 is within 3e-7 relative of the exact value (well inside 1e-6). Float64 clouds
-are computed in float64. Pairs are grouped in 32 x 32 tiles, run by worker threads
-that take the next tile when they finish one (the kernel releases the GIL), so a
-thread that a shared machine deschedules delays only its own tile; with
-``resume_dir`` every finished tile is kept and an interrupted call resumes.
+are computed in float64. Pairs are grouped in square tiles (32 x 32 clouds; smaller for
+small matrices, so that there are about 16), run by worker threads (Python threads: the
+kernel releases the GIL) that take the next tile when they finish one, so a thread that
+a shared machine deschedules delays only its own tile (numba's ``prange`` splits the
+work statically, and one descheduled thread would hold up all); with ``resume_dir``
+every finished tile is kept and an interrupted call resumes.
 
 **torch** (GPU; also runs on CPU): brute force, squared distances by the expansion
 ``|a|^2 + |b|^2 - 2 a.b``, written as one batched matrix product of augmented
@@ -50,6 +52,7 @@ Timings of both: docs/performance.md (``benchmarks/metrics.py``). The work is
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import shutil
 from collections.abc import Iterator
@@ -203,11 +206,13 @@ def default_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def cloud_index(X: ArrayLike | CloudIndex) -> CloudIndex:
+def cloud_index(X: ArrayLike | CloudIndex, threads: int | None = None) -> CloudIndex:
     """Build the k-d leaves of every cloud of ``X (N, P, 3)`` (an index passes through).
 
     float32 clouds stay float32 (distances in float32, sums in float64; see the module
-    docstring for the error bound); any other dtype becomes float64.
+    docstring for the error bound); any other dtype becomes float64. ``threads``: worker
+    threads over chunks of clouds (default: the CPUs of this process; the build kernel
+    releases the GIL); the result does not depend on it.
     """
     from . import nn_kernels
 
@@ -218,8 +223,24 @@ def cloud_index(X: ArrayLike | CloudIndex) -> CloudIndex:
     starts = nn_kernels.leaf_starts(x.shape[1], nn_kernels.S)
     pts = np.empty((x.shape[0], 3, nn_kernels.S * (len(starts) - 1)), dtype=x.dtype)
     nodes = np.empty((x.shape[0], 6, 2 * (len(starts) - 1)), dtype=x.dtype)
-    nn_kernels.build_index(x, starts, pts, nodes)
+    chunks = [slice(s, s + 64) for s in range(0, x.shape[0], 64)]
+    workers = max(1, min(int(threads or default_threads()), len(chunks)))
+    if workers == 1:
+        nn_kernels.build_index(x, starts, pts, nodes)
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(lambda c: nn_kernels.build_index(x[c], starts, pts[c], nodes[c]), chunks))
     return CloudIndex(pts, nodes, starts)
+
+
+def _tile_size(n: int, m: int, symmetric: bool) -> int:
+    """Side of the square tiles of an ``n x m`` matrix: 32 clouds, smaller for small
+    matrices so that there are about 16 tiles (never below 8): dynamic scheduling then
+    balances two or more threads, where e.g. a 40 x 40 matrix in 32-tiles is one tile
+    of 1024 pairs and three small ones. A function of the shape only, so a resumed run
+    finds its tiles whatever its thread count."""
+    pairs = n * (n - 1) // 2 if symmetric else n * m
+    return int(min(32, max(8, math.ceil(math.sqrt(pairs / 16)))))
 
 
 def _tiles(n: int, m: int, symmetric: bool, tile: int) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
@@ -242,9 +263,10 @@ def _kd_matrix(
     progress: bool,
     desc: str,
     resume_dir: str | os.PathLike[str] | None,
-    tile: int,
+    tile: int | None = None,
 ) -> np.ndarray:
-    """(N, M) float64 Chamfer matrix by the exact engine; see :func:`pairwise_chamfer`."""
+    """(N, M) float64 Chamfer matrix by the exact engine; see :func:`pairwise_chamfer`.
+    ``tile``: tile side (default :func:`_tile_size`)."""
     from spodify.io import atomic_save_npy
 
     from . import nn_kernels
@@ -252,6 +274,7 @@ def _kd_matrix(
     symmetric = iy is None
     iy = ix if iy is None else iy
     n, m = len(ix), len(iy)
+    tile = tile or _tile_size(n, m, symmetric)
     final = parts = None
     if resume_dir is not None:
         key = hashlib.sha256(f"kd{KD_VERSION}:{symmetric}:{tile}:{ix.digest()}:{'' if symmetric else iy.digest()}".encode())
@@ -370,13 +393,13 @@ def pairwise_chamfer(
     if engine == "auto":
         engine = "kdtree" if indexed or resolve_device(device).type != "cuda" else "torch"
     if engine == "kdtree":
-        ix = cloud_index(X)
-        iy = None if Y is None else cloud_index(Y)
+        ix = cloud_index(X, threads)
+        iy = None if Y is None else cloud_index(Y, threads)
         if dtype == torch.float64 or (iy is not None and ix.pts.dtype != iy.pts.dtype):
             # float64 asked for, or mixed dtypes: one kernel, in float64
             ix, iy = (None if i is None else CloudIndex(i.pts.astype(np.float64), i.nodes.astype(np.float64), i.starts)
                       for i in (ix, iy))
-        return _kd_matrix(ix, iy, threads=threads, progress=progress, desc=desc, resume_dir=resume_dir, tile=32)
+        return _kd_matrix(ix, iy, threads=threads, progress=progress, desc=desc, resume_dir=resume_dir)
     if indexed:
         raise ValueError("the torch engine needs point clouds, not a CloudIndex")
     x = _as_clouds(X, "X")

@@ -245,7 +245,7 @@ def generation_metrics(
         raise ValueError(f"samples have {s.shape[1]} points per cloud, references {r.shape[1]}")
     kw = dict(batch_size=batch_size, device=device, progress=progress, dtype=dtype, engine=engine,
               threads=threads, resume_dir=resume_dir)
-    cs, cr = _chamfer_inputs(s, r, engine, device)
+    cs, cr = _chamfer_inputs(s, r, engine, device, threads)
     d_sr = pairwise_chamfer(cs, cr, desc="CD samples x refs", **kw)
     d_ss = pairwise_chamfer(cs, desc="CD samples x samples", **kw)
     d_rr = pairwise_chamfer(cr, desc="CD refs x refs", **kw)
@@ -268,12 +268,12 @@ def generation_metrics(
     return out
 
 
-def _chamfer_inputs(a: torch.Tensor, b: torch.Tensor, engine: str, device) -> tuple:
+def _chamfer_inputs(a: torch.Tensor, b: torch.Tensor, engine: str, device, threads: int | None = None) -> tuple:
     """The clouds themselves for the torch engine; their k-d indexes (built once, used
     by several matrices) for the kdtree engine."""
     if engine == "torch" or (engine == "auto" and resolve_device(device).type == "cuda"):
         return a, b
-    return cloud_index(a), cloud_index(b)
+    return cloud_index(a, threads), cloud_index(b, threads)
 
 
 def novelty(
