@@ -16,7 +16,9 @@ chamfer_threads: null   # CPU threads of the Chamfer engine (null: all CPUs of t
 n_points: 2048
 normalization: unit_cube   # the paper's; unit_sphere as in PointFlow
 seed: 0
-emd: false
+emd: false               # also MMD / COV / 1-NNA with EMD (slow: docs/performance.md)
+emd_method: auction      # auction (<= emd_eps above the exact EMD) | exact (scipy assignment) | sinkhorn (biased, comparison only)
+emd_eps: 1.0e-4          # the auction's final epsilon, length units (> 0)
 device: auto
 regenerate: false
 

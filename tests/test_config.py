@@ -166,6 +166,9 @@ def test_bad_generate_settings_are_named(overrides, message):
     (["n_points=0"], "n_points=0 is outside"),
     (["max_references=0"], "max_references=0 is outside"),
     (["chamfer_threads=0"], "chamfer_threads=0 is outside"),
+    (["emd_method=hungarian"], "emd_method='hungarian' is not one of: auction, exact, sinkhorn"),
+    (["emd_eps=0"], "emd_eps=0.0 is outside the allowed range (0.0, inf]"),
+    (["emd_eps=-1e-3"], "emd_eps=-0.001 is outside the allowed range (0.0, inf]"),
 ])
 def test_bad_evaluate_settings_are_named(overrides, message):
     with pytest.raises(ConfigError) as err:
@@ -175,6 +178,17 @@ def test_bad_evaluate_settings_are_named(overrides, message):
         from spodify.pipeline.evaluate import evaluate
 
         evaluate(EvaluateConfig(samples="a", references="b", normalization="unit_ball"))
+
+
+def test_evaluate_emd_keys_default_and_dataclass_checks():
+    cfg = _compose("evaluate")
+    assert (cfg.emd, cfg.emd_method, cfg.emd_eps) == (False, "auction", 1e-4)
+    assert isinstance(cfg.emd_eps, float)
+    validate_config(_compose("evaluate", "emd=true", "emd_method=exact", "emd_eps=1e-3"), "evaluate")
+    with pytest.raises(ConfigError, match="emd_method='lsa' is not one of"):
+        validate_config(EvaluateConfig(samples="a", references="b", emd=True, emd_method="lsa"), "evaluate")
+    with pytest.raises(ConfigError, match="emd='yes' is not one of: True, False"):
+        validate_config(EvaluateConfig(samples="a", references="b", emd="yes"), "evaluate")
 
 
 def test_train_stops_before_any_work(tmp_path):

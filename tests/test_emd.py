@@ -66,3 +66,32 @@ def test_generation_metrics_emd_option_uses_the_auction():
     assert np.all(res["d_sr_emd"] >= ref * (1 - 1e-6)) and np.all(res["d_sr_emd"] <= ref + 1e-4)
     assert "mmd_emd" in res and "nna_emd" in res and "cov_emd" in res
     assert "mmd_emd" not in generation_metrics(S, R, progress=False)  # off by default
+
+
+def test_evaluate_config_emd_keys_reach_the_metrics(tmp_path):
+    """evaluate.py's emd / emd_method / emd_eps keys, through evaluate_sets to
+    generation_metrics: the method and eps are recorded and the values obey them."""
+    import json
+
+    import trimesh
+
+    from spodify.pipeline.evaluate import EvaluateConfig, evaluate_sets, pointclouds
+
+    samples = [trimesh.creation.box(extents=(a, 0.6, 0.4)) for a in (0.5, 0.9)]
+    refs = [trimesh.creation.icosphere(2, radius=r) for r in (0.3, 0.45)]
+    base = dict(n_points=40, device="cpu", progress=False, cache_dir=str(tmp_path / "cache"), chamfer_threads=1)
+    off = evaluate_sets(samples, refs, tmp_path / "off", cfg=EvaluateConfig(**base))
+    assert "mmd_emd" not in off and "emd_method" not in off
+    exact = evaluate_sets(samples, refs, tmp_path / "exact", cfg=EvaluateConfig(**base, emd=True, emd_method="exact"))
+    assert exact["emd_method"] == "exact" and "emd_eps" not in exact
+    auction = evaluate_sets(samples, refs, tmp_path / "auction",
+                            cfg=EvaluateConfig(**base, emd=True, emd_method="auction", emd_eps=0.01))
+    assert auction["emd_method"] == "auction" and auction["emd_eps"] == 0.01
+    assert json.loads((tmp_path / "auction" / "metrics.json").read_text())["emd_eps"] == 0.01
+    # MMD-EMD: the mean over references of the nearest sample's EMD; the auction's EMDs lie
+    # in [exact, exact + eps], so its MMD does too
+    s_pc, _ = pointclouds(samples, 40, 0, "unit_cube", "s")
+    r_pc, _ = pointclouds(refs, 40, 0 + 1_000_003, "unit_cube", "r")
+    ref = np.array([[exact_emd(a, b) for b in r_pc] for a in s_pc]).min(axis=0).mean()
+    assert exact["mmd_emd"] == pytest.approx(ref, rel=1e-9)
+    assert ref * (1 - 1e-6) <= auction["mmd_emd"] <= ref + 0.01

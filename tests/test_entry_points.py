@@ -178,6 +178,7 @@ def test_evaluate_two_folders(sweep, world, tmp_path):
         ("train.py", "encoder.limiter=tanhh", "encoder.limiter='tanhh' is not one of: tanh, clip, none"),
         ("generate.py", "mode=reconstruct d=0", "d=0 is outside the allowed range [1, inf]"),
         ("evaluate.py", "normalization=unit_ball samples=a references=b", "normalization='unit_ball' is not one of: unit_cube, unit_sphere"),
+        ("evaluate.py", "emd=true emd_method=hungarian samples=a references=b", "emd_method='hungarian' is not one of: auction, exact, sinkhorn"),
     ],
 )
 def test_bad_settings_fail_at_start_naming_the_key(world, tmp_path, script, override, named):

@@ -283,6 +283,7 @@ BASELINE_GENERATORS = (None, *BASELINES)  # generate.py baseline=…
 INTERPOLATE_SPACES = ("latent", "alpha")
 MESH_FORMATS = ("obj", "ply", "stl", "off", "glb")
 NORMALIZATIONS = ("unit_cube", "unit_sphere")
+EMD_METHODS = ("auction", "exact", "sinkhorn")  # spodify.metrics.pairwise_emd
 MIN_RESOLUTION = 8  # below this the one-level low-pass block is a handful of voxels
 
 
@@ -465,6 +466,9 @@ def validate_config(cfg: Any, kind: str) -> None:
         c.number("max_references", 1, optional=True, integer=True)
         c.number("novelty_train", 0, optional=True, integer=True)
         c.number("chamfer_threads", 1, optional=True, integer=True)
+        c.choice("emd", (True, False))
+        c.choice("emd_method", EMD_METHODS)
+        c.number("emd_eps", 0.0, lo_open=True)
     else:
         raise ValueError(f"validate_config: kind must be train, generate or evaluate, got {kind!r}")
     if c.problems:

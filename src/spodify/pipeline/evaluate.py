@@ -53,7 +53,12 @@ class EvaluateConfig:
 
     num_samples: generated shapes to score (None: as many as references, the protocol);
     n_points: points per shape; normalization: unit_cube (paper) | unit_sphere;
-    max_references: cap on references (None: all); emd: also EMD metrics (slow);
+    max_references: cap on references (None: all);
+    emd: also MMD / COV / 1-NNA with the earth mover's distance (off by default: far slower
+    than Chamfer per pair, docs/performance.md); emd_method: auction (default; never below
+    the exact EMD and at most emd_eps, in length units, above it) | exact (scipy's optimal
+    assignment) | sinkhorn (point-cloud-utils, biased low, comparison only); emd_eps: the
+    auction's final epsilon (> 0); see spodify.metrics.pairwise_emd;
     novelty_train: training shapes that shape novelty searches (None: all of them, the paper's
     protocol; N: the first N; 0: no novelty, which saves the largest Chamfer matrix in a sweep);
     baselines: with run_dir, also score the oracle (training shapes decoded through the same
@@ -78,6 +83,8 @@ class EvaluateConfig:
     normalization: str = "unit_cube"
     seed: int = 0
     emd: bool = False
+    emd_method: str = "auction"
+    emd_eps: float = 1e-4
     device: str = "auto"
     regenerate: bool = False
     progress: bool = True
@@ -139,7 +146,8 @@ def evaluate_sets(
     if len(s_pc) == 0:
         raise ValueError("every generated shape is empty: nothing to evaluate")
     chamfer = dict(threads=cfg.chamfer_threads, resume_dir=Path(cfg.cache_dir) / "chamfer")
-    gm = generation_metrics(s_pc, r_pc, device=device, progress=cfg.progress, emd=cfg.emd, **chamfer)
+    gm = generation_metrics(s_pc, r_pc, device=device, progress=cfg.progress, emd=cfg.emd, emd_method=cfg.emd_method,
+                            emd_eps=float(cfg.emd_eps), **chamfer)
     result: dict[str, Any] = {k: gm[k] for k in gm if not isinstance(gm[k], np.ndarray)}
     result.update({k: quality[k] for k in ("single_component", "watertight", "mean_components", "with_floaters", "n_empty")})
     result["num_samples"] = len(samples)
