@@ -30,8 +30,10 @@ proportions and rotations, unit-cube normalised), ``points`` each.
    ``--protocol-threads`` entry (default: the process's CPUs): ``generation_metrics``
    (1-NNA over the joint set: sample x reference, sample x sample, reference x reference;
    MMD, COV, JSD) and ``novelty`` against all ``train`` shapes, kdtree engine; wall time,
-   CPU time, the load average before and after, and the wall time per pair scaled to the
-   paper's 999 500 pairs (extrapolated unless ``--samples 500 --train 1000``).
+   CPU time, the load average before and after, and wall and CPU time scaled to the
+   paper's 999 500 pairs (extrapolated unless ``--samples 500 --train 1000``; novelty is
+   an exact nearest-neighbour search, whose cost per pair falls as the training set
+   grows, so the scaling from a small run overestimates it).
    ``--protocol-only`` skips 1-4. (evaluate.py also runs novelty for the held-out
    references, another ``samples x train`` pairs, not counted here.)
 """
@@ -184,7 +186,8 @@ def main() -> None:
                       f"{load():>14}", flush=True)
         torch.set_num_threads(1)
         print(f"\nEXTRAPOLATED from the kdtree rows above (not measured): the paper's protocol, "
-              f"{PAPER[0]} x {PAPER[0]} + novelty vs {PAPER[1]} = {paper_pairs} pairs, {paper_clouds} indexes")
+              f"{PAPER[0]} x {PAPER[0]} + novelty vs {PAPER[1]} = {paper_pairs} pairs, {paper_clouds} indexes, every "
+              f"pair in full (an upper bound: novelty's exact search stops most of its pairs early)")
         if 1 in kd_rows:
             cpu1 = kd_rows[1][1] * paper_pairs + builds[1] * paper_clouds
             print(f"  one thread, CPU time per pair x pairs: {cpu1:.0f} s ({cpu1 / 60:.1f} min); on two uncontended "
@@ -213,8 +216,8 @@ def main() -> None:
     measured = (n, args.train) == PAPER
     print(f"\nprotocol: {n} samples x {n} references (1-NNA, MMD, COV, JSD) + novelty against {args.train} "
           f"training shapes = {full} pairs, {n_all} indexes, kdtree engine", flush=True)
-    head = (f"{'threads':>7} {'wall s':>8} {'CPU s':>8} {'ms/pair wall':>12} {'CPU/wall':>8} {'load before':>14} "
-            f"{'load after':>14} {'paper protocol, min':>20}")
+    head = (f"{'threads':>7} {'wall s':>8} {'CPU s':>8} {'ms/pair wall':>12} {'ms/pair CPU':>11} {'CPU/wall':>8} "
+            f"{'load before':>14} {'load after':>14} {'paper: wall min':>16} {'paper: CPU min':>15}")
     lines = []
     for threads in args.protocol_threads or [default_threads()]:
         before = load()
@@ -223,15 +226,16 @@ def main() -> None:
         t_gm = time.perf_counter() - t
         nov = novelty(S, T, progress=not args.no_progress, threads=threads) if args.train else None
         wall, cpu = time.perf_counter() - t, time.process_time() - c
-        lines.append(f"{threads:>7} {wall:>8.1f} {cpu:>8.1f} {1e3 * wall / full:>12.3f} {cpu / wall:>8.2f} {before:>14} "
-                     f"{load():>14} {wall * scale / 60:>13.1f} {'(meas.)' if measured else '(extr.)'}")
+        lines.append(f"{threads:>7} {wall:>8.1f} {cpu:>8.1f} {1e3 * wall / full:>12.3f} {1e3 * cpu / full:>11.3f} "
+                     f"{cpu / wall:>8.2f} {before:>14} {load():>14} {wall * scale / 60:>16.1f} {cpu * scale / 60:>15.1f}")
         print(f"  {threads} thread(s): generation metrics {t_gm:.1f} s, novelty {wall - t_gm:.1f} s; "
               f"MMD-CD x1e3 {gm['mmd_cd']:.3f}, COV {gm['cov_cd']:.1f} %, 1-NNA {gm['nna_cd']:.1f} %, JSD {gm['jsd']:.4f}"
               + (f", novelty median {np.median(nov['distances']):.3e}" if nov is not None else ""), flush=True)
     print(head + "\n" + "-" * len(head) + "\n" + "\n".join(lines))
-    if not measured:
-        print(f"(paper protocol column: this run's wall time x {paper_pairs} / {full} pairs, i.e. EXTRAPOLATED; "
-              f"index builds included in the wall time)")
+    print(f"(paper columns: this run's wall / CPU time x {paper_pairs} / {full} pairs"
+          + ("" if measured else ", i.e. EXTRAPOLATED") + "; index builds and JSD included. CPU min / threads is the "
+          "wall time on that many uncontended cores at perfect scaling; CPU/wall well below the thread count means "
+          "the process was waiting for a core)")
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from scipy.spatial.distance import cdist
 
 import spodify.metrics.nn_kernels as nn_kernels
 from spodify.metrics import cloud_index, generation_metrics, novelty, pairwise_chamfer, sample_surface
+from spodify.metrics.chamfer import nearest_chamfer
 from spodify.metrics.chamfer import _tile_size, _tiles
 from spodify.metrics.nn_kernels import leaf_starts
 
@@ -226,3 +227,66 @@ def test_metrics_and_novelty_equal_on_both_engines(surface_clouds):
         assert kd[key] == pytest.approx(tc[key], rel=1e-6)
     nov = novelty(S, surface_clouds[::-1], engine="kdtree", progress=False)
     assert np.array_equal(nov["indices"], [5, 4, 3]) and np.all(nov["distances"] == 0.0)
+
+
+def test_bounded_pair_stops_above_the_limit_and_is_exact_below(surface_clouds):
+    ix = cloud_index(surface_clouds)
+    L = len(ix.starts) - 1
+    scratch = lambda: (np.empty(16 * L, np.float32), np.empty(16 * L, np.float32), np.empty(L, np.float32),
+                       np.empty(L, np.int64))
+    for i, j in [(0, 1), (2, 5), (3, 3)]:
+        args = (ix.pts[i], ix.nodes[i], ix.starts, ix.pts[j], ix.nodes[j], ix.starts)
+        cd, full = nn_kernels.pair_chamfer(*args, *scratch())
+        assert cd == pairwise_chamfer(ix[np.array([i])], ix[np.array([j])], progress=False)[0, 0]
+        assert nn_kernels.pair_chamfer(*args, *scratch(), cd)[0] == cd  # equal to the limit: computed in full
+        assert nn_kernels.pair_chamfer(*args, *scratch(), np.nextafter(cd, 1.0))[0] == cd
+        if cd > 0:
+            low, part = nn_kernels.pair_chamfer(*args, *scratch(), 0.25 * cd)
+            assert low == np.inf and part < full  # stopped, after fewer distances
+
+
+def test_nearest_chamfer_is_the_argmin_of_the_matrix():
+    rng = np.random.default_rng(12)
+    X = (rng.random((11, 200, 3)) - 0.5).astype(np.float32)
+    Y = (rng.random((23, 200, 3)) - 0.5).astype(np.float32) * rng.uniform(0.3, 1.5, (23, 1, 3)).astype(np.float32)
+    Y[7] = X[2]  # an exact copy: distance 0
+    Y[15] = X[4][::-1]  # the same points in another order, and its duplicate at a higher index
+    Y[19] = Y[15]
+    D = pairwise_chamfer(X, Y, engine="kdtree", progress=False)
+    for threads in (1, 2):
+        d, i = nearest_chamfer(X, Y, threads=threads, progress=False)
+        assert np.array_equal(i, D.argmin(axis=1)) and np.array_equal(d, D.min(axis=1))
+    assert i[2] == 7 and d[2] == 0.0 and i[4] == 15 and d[4] == 0.0  # the lowest index of a tie
+    nov = novelty(X, Y, progress=False)  # kdtree engine on CPU: the search
+    assert np.array_equal(nov["indices"], D.argmin(axis=1)) and np.array_equal(nov["distances"], D.min(axis=1))
+    tc = novelty(X, Y, engine="torch", device="cpu", dtype=torch.float64, progress=False)
+    assert np.array_equal(tc["indices"], D.argmin(axis=1))
+    np.testing.assert_allclose(tc["distances"], D.min(axis=1), rtol=1e-6)
+
+
+def test_nearest_chamfer_resumes_from_chunks(tmp_path, monkeypatch):
+    rng = np.random.default_rng(13)
+    X = (rng.random((20, 64, 3)) - 0.5).astype(np.float32)  # chunks of 8 rows: 8, 8, 4
+    Y = (rng.random((9, 64, 3)) - 0.5).astype(np.float32)
+    ref = nearest_chamfer(X, Y, progress=False)
+    real = nn_kernels.nearest_pairs
+    calls = []
+
+    def flaky(*a):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a)
+
+    monkeypatch.setattr(nn_kernels, "nearest_pairs", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        nearest_chamfer(X, Y, threads=1, resume_dir=tmp_path, progress=False)
+    saved = len(list(tmp_path.glob("*.nearest/0*.npy")))
+    assert 1 <= saved <= 2 and not list(tmp_path.glob("*.nearest/all.npy"))  # the failed chunk is missing
+    calls.clear()
+    monkeypatch.setattr(nn_kernels, "nearest_pairs", lambda *a: (calls.append(1), real(*a))[1])
+    d, i = nearest_chamfer(X, Y, threads=2, resume_dir=tmp_path, progress=False)
+    assert len(calls) == 3 - saved and np.array_equal(d, ref[0]) and np.array_equal(i, ref[1])
+    monkeypatch.setattr(nn_kernels, "nearest_pairs", lambda *a: 1 / 0)  # finished: read back
+    d, i = nearest_chamfer(X, Y, resume_dir=tmp_path, progress=False)
+    assert np.array_equal(d, ref[0]) and np.array_equal(i, ref[1]) and i.dtype == np.int64

@@ -65,7 +65,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-__all__ = ["CloudIndex", "chamfer_distance", "cloud_index", "default_threads", "pairwise_chamfer", "pairwise_emd", "resolve_device"]
+__all__ = ["CloudIndex", "chamfer_distance", "cloud_index", "default_threads", "nearest_chamfer", "pairwise_chamfer", "pairwise_emd", "resolve_device"]
 
 ArrayLike = np.ndarray | torch.Tensor
 
@@ -339,6 +339,86 @@ def _kd_matrix(
         atomic_save_npy(final, out)
         shutil.rmtree(parts, ignore_errors=True)
     return out
+
+
+def nearest_chamfer(
+    X: ArrayLike | CloudIndex,
+    Y: ArrayLike | CloudIndex,
+    *,
+    threads: int | None = None,
+    progress: bool = True,
+    desc: str = "nearest",
+    resume_dir: str | os.PathLike[str] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """For every cloud of ``X``: its nearest cloud of ``Y`` by Chamfer distance, exactly,
+    without the full matrix.
+
+    The same values as ``D = pairwise_chamfer(X, Y, engine="kdtree")``, ``D.min(1)`` and
+    ``D.argmin(1)`` (lowest index on ties), bit for bit. Each row tries the clouds of Y in
+    the order of a cheap proxy (the Chamfer distance between the 32 box centres of the
+    two trees' fifth level) and computes each pair with the best CD so far as a limit: the
+    kernel sums the per-point minima leaf by leaf and stops a pair as soon as its CD is
+    known to exceed the limit (the sum only grows and rounding is monotone); a pair equal
+    to the best is computed in full. Rows are spread over ``threads`` worker threads in
+    chunks of 8; with ``resume_dir`` finished chunks are kept and an interrupted call
+    resumes.
+
+    Returns:
+        ``(distances (N,) float64, indices (N,) int64)``.
+    """
+    from spodify.io import atomic_save_npy
+
+    from . import nn_kernels
+
+    ix, iy = cloud_index(X, threads), cloud_index(Y, threads)
+    if ix.pts.dtype != iy.pts.dtype:
+        ix, iy = (CloudIndex(i.pts.astype(np.float64), i.nodes.astype(np.float64), i.starts) for i in (ix, iy))
+    n, m = len(ix), len(iy)
+    dist = np.zeros(n, dtype=np.float64)
+    idx = np.zeros(n, dtype=np.int64)
+    parts = None
+    if resume_dir is not None:
+        key = hashlib.sha256(f"nn{KD_VERSION}:{ix.digest()}:{iy.digest()}".encode()).hexdigest()[:24]
+        parts = Path(resume_dir) / f"{key}.nearest"
+        final = parts / "all.npy"
+        if final.exists():
+            both = np.load(final)
+            if both.shape == (2, n):
+                return both[0].copy(), both[1].astype(np.int64)
+    level = min(32, len(ix.starts) - 1, len(iy.starts) - 1)
+    chunk = 8
+    todo = []
+    with tqdm(total=n * m, desc=desc, unit="pair", disable=not progress, smoothing=0.05) as bar:
+        for r0 in range(0, n, chunk):
+            path = parts / f"{r0:07d}.npy" if parts is not None else None
+            if path is not None and path.exists():
+                got = np.load(path)
+                if got.shape == (2, min(chunk, n - r0)):
+                    dist[r0 : r0 + chunk], idx[r0 : r0 + chunk] = got[0], got[1].astype(np.int64)
+                    bar.update(got.shape[1] * m)
+                    continue
+            todo.append((r0, path))
+
+        def run(item: tuple) -> tuple:
+            r0, path = item
+            rows = np.arange(r0, min(r0 + chunk, n), dtype=np.int64)
+            proxy = np.empty((len(rows), m))
+            nn_kernels.coarse_chamfer(ix.nodes[rows], iy.nodes, level, proxy)
+            order = np.argsort(proxy, axis=1, kind="stable").astype(np.int64)
+            d, i = np.empty(len(rows)), np.empty(len(rows), dtype=np.int64)
+            nn_kernels.nearest_pairs(ix.pts, ix.nodes, ix.starts, iy.pts, iy.nodes, iy.starts, rows, order, d, i)
+            if path is not None:
+                atomic_save_npy(path, np.stack([d, i.astype(np.float64)]))
+            return r0, d, i
+
+        workers = max(1, min(int(threads or default_threads()), len(todo) or 1))
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            for r0, d, i in pool.map(run, todo):
+                dist[r0 : r0 + len(d)], idx[r0 : r0 + len(d)] = d, i
+                bar.update(len(d) * m)
+    if parts is not None:
+        atomic_save_npy(parts / "all.npy", np.stack([dist, idx.astype(np.float64)]))
+    return dist, idx
 
 
 def pairwise_chamfer(

@@ -55,7 +55,7 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.stats import entropy
 
-from .chamfer import ArrayLike, _as_clouds, cloud_index, pairwise_chamfer, pairwise_emd, resolve_device
+from .chamfer import ArrayLike, CloudIndex, _as_clouds, cloud_index, nearest_chamfer, pairwise_chamfer, pairwise_emd, resolve_device
 
 __all__ = [
     "mmd_cov",
@@ -291,15 +291,29 @@ def novelty(
     """Shape novelty (paper Fig. "shape novelty", after MeshGPT): each sample's CD to
     its nearest training shape.
 
+    With the kdtree engine (the CPU default) this is an exact nearest-neighbour search,
+    :func:`spodify.metrics.chamfer.nearest_chamfer`: the same distances and indices as
+    the argmin of the full ``N x T`` matrix, bit for bit, while most pairs stop early
+    (their CD is known to exceed the best so far after part of one direction). The
+    torch engine computes the full matrix.
+
     Args:
         sample_pcs: ``(N, P, 3)``; train_pcs: ``(T, P, 3)``, normalised alike.
         batch_size, device, dtype, engine, threads, resume_dir: see
-            :func:`pairwise_chamfer`.
+            :func:`pairwise_chamfer` (kdtree: ``resume_dir`` keeps the finished chunks
+            of 8 samples and the result).
 
     Returns:
         ``{"distances": (N,) float64 CD (squared length units), "indices": (N,) int64
         index of the nearest training shape (lowest index on ties)}``.
     """
+    if engine == "kdtree" or (engine == "auto" and resolve_device(device).type != "cuda"):
+        if dtype == torch.float64:  # float64 distances, as pairwise_chamfer(dtype=float64) computes them
+            sample_pcs, train_pcs = (x if isinstance(x, CloudIndex) else np.asarray(_as_clouds(x, name).cpu().double())
+                                     for x, name in ((sample_pcs, "sample_pcs"), (train_pcs, "train_pcs")))
+        dist, idx = nearest_chamfer(sample_pcs, train_pcs, threads=threads, progress=progress, resume_dir=resume_dir,
+                                    desc="CD samples x train (nearest)")
+        return {"distances": dist, "indices": idx}
     d = pairwise_chamfer(sample_pcs, train_pcs, batch_size=batch_size, device=device, progress=progress,
                          dtype=dtype, engine=engine, threads=threads, resume_dir=resume_dir,
                          desc="CD samples x train")

@@ -41,8 +41,8 @@ times slower, as did 8-point blocks (their fully unrolled loops stay scalar). Th
 points ask LLVM for 512-bit vectors (:func:`_wide_vectors`): one register holds a leaf's
 16 float32 coordinates, which LLVM's default 256-bit preference on AVX-512 CPUs split
 in two. Small reductions are written so that they vectorise: the per-point test ORs
-32-bit flags, the bound is a tree of ``llvm.maxnum`` (a chain of 15 scalar ``max``
-took a sixth of the time).
+32-bit flags, the bound is a tree of ``llvm.maxnum`` (``max`` stayed a serial chain of
+scalar instructions), the candidates are bits, not a scalar compaction loop.
 """
 
 from __future__ import annotations
@@ -187,8 +187,8 @@ def build_index(X, starts, pts, node) -> None:
 
 @nb.njit(inline="always", **_JIT)
 def _max16(v) -> float:
-    """max of v[0:16] as a tree of llvm.maxnum (4 dependent steps, vectorised; a chain of
-    15 scalar max took a sixth of the kernel's time)."""
+    """max of v[0:16] as a tree of llvm.maxnum: 4 dependent steps where ``max`` in a
+    loop compiled to a serial chain of 15."""
     a0 = _fmax(v[0], v[8])
     a1 = _fmax(v[1], v[9])
     a2 = _fmax(v[2], v[10])
@@ -232,16 +232,6 @@ def _rows(ap, bp, i, j, ba) -> float:
                 m = d
         mm[s] = m
     return _max16(mm)
-
-
-@nb.njit(inline="always", **_JIT)
-def _slot_mean(v, starts) -> float:
-    """Mean over the real points (not the padding slots), summed in float64."""
-    total = 0.0
-    for leaf in range(starts.shape[0] - 1):
-        for t in range(starts[leaf + 1] - starts[leaf]):
-            total += np.float64(v[leaf * S + t])
-    return total / starts[starts.shape[0] - 1]
 
 
 @nb.njit(inline="always", **_JIT)
@@ -295,81 +285,133 @@ def _any_closer(ap, i, ba, bnode, k) -> bool:
     return c != 0
 
 
-@nb.njit(inline="always", **_JIT)
-def _direction(ap, anode, LA, bp, bnode, LB, ba, gap, cand) -> int:
-    """``ba[k] = min_b |a_k - b|^2`` for every slot k of A (steps 1-4 of the module
-    docstring); ``gap (LB,)``, ``cand (>= ceil(LB / 64),)`` int64 scratch. Returns the
-    distances computed."""
-    bxlo = bnode[0, LB : 2 * LB]
-    bylo = bnode[1, LB : 2 * LB]
-    bzlo = bnode[2, LB : 2 * LB]
-    bxhi = bnode[3, LB : 2 * LB]
-    byhi = bnode[4, LB : 2 * LB]
-    bzhi = bnode[5, LB : 2 * LB]
-    evals = 0
-    NW = (LB + 63) // 64  # candidate bitmask words
-    WL = min(LB, 64)  # leaves per word
-    for i in range(LA):
-        axlo = anode[0, LA + i]
-        aylo = anode[1, LA + i]
-        azlo = anode[2, LA + i]
-        axhi = anode[3, LA + i]
-        ayhi = anode[4, LA + i]
-        azhi = anode[5, LA + i]
-        z0 = axlo - axlo
-        j0 = _descend(anode, LA + i, bnode, LB) - LB  # 1. seed
-        for t in range(S):
-            ba[i * S + t] = math.inf
-        bound = _rows(ap, bp, i, j0, ba)
-        evals += S * S
-        for w in range(NW):  # 2. box gaps to every leaf of B, bitmask of those below bound (vectorised)
-            gw = gap[w * WL : w * WL + WL]
-            xlo = bxlo[w * WL : w * WL + WL]
-            ylo = bylo[w * WL : w * WL + WL]
-            zlo = bzlo[w * WL : w * WL + WL]
-            xhi = bxhi[w * WL : w * WL + WL]
-            yhi = byhi[w * WL : w * WL + WL]
-            zhi = bzhi[w * WL : w * WL + WL]
-            bits = np.int64(0)
-            for t in range(WL):
-                tx = max(max(xlo[t] - axhi, axlo - xhi[t]), z0)
-                ty = max(max(ylo[t] - ayhi, aylo - yhi[t]), z0)
-                tz = max(max(zlo[t] - azhi, azlo - zhi[t]), z0)
-                g = tx * tx + ty * ty + tz * tz
-                gw[t] = g
-                bits |= np.int64(g < bound) << t
-            cand[w] = bits
-        cand[j0 // WL] &= ~(np.int64(1) << (j0 % WL))
-        w0 = j0 // WL
-        for ww in range(NW):  # 3. candidates: the seed's word first, lowest leaf first
-            w = w0 ^ ww
-            bits = cand[w]
-            while bits != 0:
-                j = w * WL + _ctz(bits)
-                bits &= bits - 1
-                if gap[j] >= bound or not _any_closer(ap, i, ba, bnode, LB + j):  # 4.
-                    continue
-                bound = _rows(ap, bp, i, j, ba)
-                evals += S * S
-    return evals
+def _make_direction(bounded: bool):
+    """The direction kernel, with (``bounded``) or without the early stop: a
+    compile-time switch, so the matrix kernel carries no per-leaf test."""
+
+    @nb.njit(inline="always", **_JIT)
+    def _direction(ap, anode, asrt, bp, bnode, LB, ba, gap, cand, base, limit) -> tuple:
+        """``ba[k] = min_b |a_k - b|^2`` for every slot k of A (steps 1-4 of the module
+        docstring); ``gap (LB,)``, ``cand (>= ceil(LB / 64),)`` int64 scratch.
+
+        The real points' minima are summed (float64) leaf by leaf, in slot order; bounded,
+        after each leaf, if ``base + sum / P > limit`` the direction stops (the rest of ``ba`` is then
+        undefined). The sum only grows and rounding is monotone, so a stopped pair's CD
+        (``base`` plus the full mean, the same expression) is ``> limit`` too. Returns
+        ``(distances computed, sum, stopped)``."""
+        LA = asrt.shape[0] - 1
+        P = asrt[LA]
+        total = 0.0
+        bxlo = bnode[0, LB : 2 * LB]
+        bylo = bnode[1, LB : 2 * LB]
+        bzlo = bnode[2, LB : 2 * LB]
+        bxhi = bnode[3, LB : 2 * LB]
+        byhi = bnode[4, LB : 2 * LB]
+        bzhi = bnode[5, LB : 2 * LB]
+        evals = 0
+        NW = (LB + 63) // 64  # candidate bitmask words
+        WL = min(LB, 64)  # leaves per word
+        for i in range(LA):
+            axlo = anode[0, LA + i]
+            aylo = anode[1, LA + i]
+            azlo = anode[2, LA + i]
+            axhi = anode[3, LA + i]
+            ayhi = anode[4, LA + i]
+            azhi = anode[5, LA + i]
+            z0 = axlo - axlo
+            j0 = _descend(anode, LA + i, bnode, LB) - LB  # 1. seed
+            for t in range(S):
+                ba[i * S + t] = math.inf
+            bound = _rows(ap, bp, i, j0, ba)
+            evals += S * S
+            for w in range(NW):  # 2. box gaps to every leaf of B, bitmask of those below bound (vectorised)
+                gw = gap[w * WL : w * WL + WL]
+                xlo = bxlo[w * WL : w * WL + WL]
+                ylo = bylo[w * WL : w * WL + WL]
+                zlo = bzlo[w * WL : w * WL + WL]
+                xhi = bxhi[w * WL : w * WL + WL]
+                yhi = byhi[w * WL : w * WL + WL]
+                zhi = bzhi[w * WL : w * WL + WL]
+                bits = np.int64(0)
+                for t in range(WL):
+                    tx = max(max(xlo[t] - axhi, axlo - xhi[t]), z0)
+                    ty = max(max(ylo[t] - ayhi, aylo - yhi[t]), z0)
+                    tz = max(max(zlo[t] - azhi, azlo - zhi[t]), z0)
+                    g = tx * tx + ty * ty + tz * tz
+                    gw[t] = g
+                    bits |= np.int64(g < bound) << t
+                cand[w] = bits
+            cand[j0 // WL] &= ~(np.int64(1) << (j0 % WL))
+            w0 = j0 // WL
+            for ww in range(NW):  # 3. candidates: the seed's word first, lowest leaf first
+                w = w0 ^ ww
+                bits = cand[w]
+                while bits != 0:
+                    j = w * WL + _ctz(bits)
+                    bits &= bits - 1
+                    if gap[j] >= bound or not _any_closer(ap, i, ba, bnode, LB + j):  # 4.
+                        continue
+                    bound = _rows(ap, bp, i, j, ba)
+                    evals += S * S
+            if bounded:
+                for t in range(asrt[i + 1] - asrt[i]):  # the real points of the leaf, not its padding
+                    total += np.float64(ba[i * S + t])
+                if base + total / P > limit:
+                    return evals, total, True
+        if not bounded:  # the same sum, in the same order
+            for i in range(LA):
+                for t in range(asrt[i + 1] - asrt[i]):
+                    total += np.float64(ba[i * S + t])
+        return evals, total, False
+
+    return _direction
+
+
+_direction = _make_direction(False)
+_direction_bounded = _make_direction(True)
+
+
+NO_LIMIT = np.finfo(np.float64).max  # a finite "no limit": the kernels compare with it
+
+
+def _make_pair(direction):
+    @nb.njit(inline="always", **_JIT)
+    def _pair(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit) -> tuple:
+        """``(CD, distances computed, stopped)``: ``stopped`` (CD undefined) as soon as the
+        CD is known to exceed ``limit`` (bounded kernel only; see :func:`_make_direction`).
+        A flag, not an infinite CD: the kernels' fast-math flags let LLVM assume that no
+        float operation meets an infinity."""
+        evals, ta, stop = direction(ap, anode, asrt, bp, bnode, bsrt.shape[0] - 1, ba, gap, cand, 0.0, limit)
+        if stop:
+            return 0.0, evals, True
+        mean_a = ta / asrt[asrt.shape[0] - 1]
+        e, tb, stop = direction(bp, bnode, bsrt, ap, anode, asrt.shape[0] - 1, bb, gap, cand, mean_a, limit)
+        return mean_a + tb / bsrt[bsrt.shape[0] - 1], evals + e, stop
+
+    return _pair
+
+
+_pair = _make_pair(_direction)
+_pair_bounded = _make_pair(_direction_bounded)
 
 
 @nb.njit(**_JIT)
-def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand) -> tuple:
+def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit=NO_LIMIT) -> tuple:
     """CD of one pair: both directions (see the module docstring).
 
     ``ap (3, LA S)``, ``anode (6, 2 LA)`` in the points' dtype, ``asrt (LA + 1,)`` (and
     B's); scratch ``ba (LA S,)``, ``bb (LB S,)`` in the points' dtype, ``gap
     (max(LA, LB),)`` in the points' dtype, ``cand`` int64 of the same length. On return
     ``ba`` / ``bb`` hold every slot's squared nearest-neighbour distance. Returns
-    ``(CD, distances computed)``.
+    ``(CD, distances computed)``; with ``limit``, ``(inf, ...)`` once the CD is known to
+    be above it (``ba`` / ``bb`` then incomplete).
     """
     _wide_vectors()
-    LA = asrt.shape[0] - 1
-    LB = bsrt.shape[0] - 1
-    evals = _direction(ap, anode, LA, bp, bnode, LB, ba, gap, cand)
-    evals += _direction(bp, bnode, LB, ap, anode, LA, bb, gap, cand)
-    return _slot_mean(ba, asrt) + _slot_mean(bb, bsrt), evals
+    if limit == NO_LIMIT:
+        cd, evals, stop = _pair(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit)
+    else:
+        cd, evals, stop = _pair_bounded(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit)
+    return (math.inf if stop else cd), evals
 
 
 @nb.njit(**_JIT)
@@ -387,7 +429,78 @@ def chamfer_pairs(apts, anode, asrt, bpts, bnode, bsrt, ii, jj, out) -> int:
     for k in range(ii.shape[0]):
         i = ii[k]
         j = jj[k]
-        cd, e = pair_chamfer(apts[i], anode[i], asrt, bpts[j], bnode[j], bsrt, ba, bb, gap, cand)
+        cd, e, _ = _pair(apts[i], anode[i], asrt, bpts[j], bnode[j], bsrt, ba, bb, gap, cand, NO_LIMIT)
         out[k] = cd
         evals += e
     return evals
+
+
+@nb.njit(**_JIT)
+def nearest_pairs(apts, anode, asrt, bpts, bnode, bsrt, rows, order, out_d, out_i) -> int:
+    """For every ``a`` in ``rows``: the cloud ``b`` of B with the smallest CD to ``A[a]``
+    and that CD (``out_d[k]``, ``out_i[k]`` for ``a = rows[k]``); ties go to the lowest
+    index of B. ``order (len(rows), M)``: every index of B once per row, the likely
+    nearest first; each pair is computed with the best CD so far as its limit, so most
+    pairs stop after a part of their first direction. Exact: a stopped pair's CD exceeds
+    the best, a pair equal to it is computed in full. Returns the distances computed."""
+    _wide_vectors()
+    LA = asrt.shape[0] - 1
+    LB = bsrt.shape[0] - 1
+    ba = np.empty(LA * S, apts.dtype)
+    bb = np.empty(LB * S, bpts.dtype)
+    gap = np.empty(max(LA, LB), apts.dtype)
+    cand = np.empty(max(LA, LB), np.int64)
+    evals = 0
+    for k in range(rows.shape[0]):
+        a = rows[k]
+        best = NO_LIMIT
+        bi = -1
+        for q in range(order.shape[1]):
+            b = order[k, q]
+            cd, e, stop = _pair_bounded(apts[a], anode[a], asrt, bpts[b], bnode[b], bsrt, ba, bb, gap, cand, best)
+            evals += e
+            if not stop and (cd < best or (cd == best and b < bi)):
+                best = cd
+                bi = b
+        out_d[k] = best
+        out_i[k] = bi
+    return evals
+
+
+@nb.njit(**_JIT)
+def coarse_chamfer(anode, bnode, level, out) -> None:
+    """``out[a, b]``: the (squared, both ways, summed) Chamfer distance between the box
+    centres of the ``level`` nodes ``[level, 2 level)`` of A's and of B's trees: a cheap
+    proxy that orders the candidates of :func:`nearest_pairs` (not a bound)."""
+    _wide_vectors()
+    m = level
+    ca = np.empty((anode.shape[0], 3, m))
+    cb = np.empty((bnode.shape[0], 3, m))
+    for a in range(anode.shape[0]):
+        for c in range(3):
+            for t in range(m):
+                ca[a, c, t] = 0.5 * (np.float64(anode[a, c, m + t]) + np.float64(anode[a, 3 + c, m + t]))
+    for b in range(bnode.shape[0]):
+        for c in range(3):
+            for t in range(m):
+                cb[b, c, t] = 0.5 * (np.float64(bnode[b, c, m + t]) + np.float64(bnode[b, 3 + c, m + t]))
+    rmin = np.empty(m)
+    cmin = np.empty(m)
+    for a in range(anode.shape[0]):
+        for b in range(bnode.shape[0]):
+            for t in range(m):
+                cmin[t] = 1e300  # finite: see _pair on infinities under fast math
+            for s in range(m):
+                x = ca[a, 0, s]
+                y = ca[a, 1, s]
+                z = ca[a, 2, s]
+                r = 1e300
+                for t in range(m):
+                    dx = x - cb[b, 0, t]
+                    dy = y - cb[b, 1, t]
+                    dz = z - cb[b, 2, t]
+                    d = dx * dx + dy * dy + dz * dz
+                    r = min(r, d)
+                    cmin[t] = min(cmin[t], d)
+                rmin[s] = r
+            out[a, b] = rmin.sum() / m + cmin.sum() / m
