@@ -149,7 +149,7 @@ def main() -> None:
     S, R, T = pcs[: args.samples], pcs[args.samples : 2 * args.samples], pcs[2 * args.samples :]
     cloud_index(S[:2])  # compile the kernels (cached on disk after the first run)
     pairwise_chamfer(cloud_index(S[:2]), cloud_index(R[:2]), progress=False)
-    paper_pairs, paper_clouds = protocol_pairs(*PAPER), 2 * PAPER[0] + PAPER[1]
+    paper_pairs, paper_clouds = protocol_pairs(*PAPER), 2 * PAPER[0] + PAPER[1]  # the per-pair extrapolation
     kd_rows: dict[int, tuple[float, float]] = {}
     builds: dict[int, float] = {}
     if not args.protocol_only:
@@ -211,32 +211,44 @@ def main() -> None:
     if args.no_protocol:
         return
     n = args.samples
-    full = protocol_pairs(n, args.train)
-    scale = paper_pairs / full
+    gen_pairs, nov_pairs = n * n + n * (n - 1), n * args.train
+    paper_gen, paper_nov = PAPER[0] ** 2 + PAPER[0] * (PAPER[0] - 1), PAPER[0] * PAPER[1]
     measured = (n, args.train) == PAPER
-    print(f"\nprotocol: {n} samples x {n} references (1-NNA, MMD, COV, JSD) + novelty against {args.train} "
-          f"training shapes = {full} pairs, {n_all} indexes, kdtree engine", flush=True)
-    head = (f"{'threads':>7} {'wall s':>8} {'CPU s':>8} {'ms/pair wall':>12} {'ms/pair CPU':>11} {'CPU/wall':>8} "
-            f"{'load before':>14} {'load after':>14} {'paper: wall min':>16} {'paper: CPU min':>15}")
+    print(f"\nprotocol: {n} samples x {n} references (1-NNA, MMD, COV, JSD: {gen_pairs} pairs) + novelty against "
+          f"{args.train} training shapes ({nov_pairs} pairs, exact nearest-neighbour search), {n_all} indexes, "
+          f"kdtree engine", flush=True)
+    head = (f"{'threads':>7} {'part':>10} {'wall s':>8} {'CPU s':>8} {'ms/pair wall':>12} {'ms/pair CPU':>11} "
+            f"{'CPU/wall':>8} {'load before':>14} {'load after':>14} {'paper: wall min':>16} {'paper: CPU min':>15}")
     lines = []
     for threads in args.protocol_threads or [default_threads()]:
         before = load()
         t, c = time.perf_counter(), time.process_time()
         gm = generation_metrics(S, R, progress=not args.no_progress, threads=threads)
-        t_gm = time.perf_counter() - t
+        w_gm, c_gm = time.perf_counter() - t, time.process_time() - c
+        mid = load()
+        t, c = time.perf_counter(), time.process_time()
         nov = novelty(S, T, progress=not args.no_progress, threads=threads) if args.train else None
-        wall, cpu = time.perf_counter() - t, time.process_time() - c
-        lines.append(f"{threads:>7} {wall:>8.1f} {cpu:>8.1f} {1e3 * wall / full:>12.3f} {1e3 * cpu / full:>11.3f} "
-                     f"{cpu / wall:>8.2f} {before:>14} {load():>14} {wall * scale / 60:>16.1f} {cpu * scale / 60:>15.1f}")
-        print(f"  {threads} thread(s): generation metrics {t_gm:.1f} s, novelty {wall - t_gm:.1f} s; "
-              f"MMD-CD x1e3 {gm['mmd_cd']:.3f}, COV {gm['cov_cd']:.1f} %, 1-NNA {gm['nna_cd']:.1f} %, JSD {gm['jsd']:.4f}"
-              + (f", novelty median {np.median(nov['distances']):.3e}" if nov is not None else ""), flush=True)
+        w_nv, c_nv = time.perf_counter() - t, time.process_time() - c
+        parts = [("metrics", w_gm, c_gm, gen_pairs, paper_gen, before, mid)]
+        if nov is not None:
+            parts.append(("novelty", w_nv, c_nv, nov_pairs, paper_nov, mid, load()))
+        tot_w = tot_c = 0.0
+        for name, w, cp, pairs, paper, l0, l1 in parts:
+            tot_w += w * paper / pairs
+            tot_c += cp * paper / pairs
+            lines.append(f"{threads:>7} {name:>10} {w:>8.1f} {cp:>8.1f} {1e3 * w / pairs:>12.3f} {1e3 * cp / pairs:>11.3f} "
+                         f"{cp / w:>8.2f} {l0:>14} {l1:>14} {w * paper / pairs / 60:>16.1f} {cp * paper / pairs / 60:>15.1f}")
+        lines.append(f"{threads:>7} {'total':>10} {w_gm + w_nv:>8.1f} {c_gm + c_nv:>8.1f} {'':>12} {'':>11} "
+                     f"{(c_gm + c_nv) / (w_gm + w_nv):>8.2f} {before:>14} {load():>14} {tot_w / 60:>16.1f} {tot_c / 60:>15.1f}")
+        print(f"  {threads} thread(s): MMD-CD x1e3 {gm['mmd_cd']:.3f}, COV {gm['cov_cd']:.1f} %, 1-NNA {gm['nna_cd']:.1f} %, "
+              f"JSD {gm['jsd']:.4f}" + (f", novelty median {np.median(nov['distances']):.3e}" if nov is not None else ""),
+              flush=True)
     print(head + "\n" + "-" * len(head) + "\n" + "\n".join(lines))
-    print(f"(paper columns: this run's wall / CPU time x {paper_pairs} / {full} pairs"
-          + ("" if measured else ", i.e. EXTRAPOLATED") + "; index builds and JSD included. CPU min / threads is the "
-          "wall time on that many uncontended cores at perfect scaling; CPU/wall well below the thread count means "
-          "the process was waiting for a core)")
-
+    print(f"(paper columns: each part's wall / CPU time x the paper's pairs of that part ({paper_gen} metrics, "
+          f"{paper_nov} novelty) / this run's" + ("" if measured else ", i.e. EXTRAPOLATED") + "; index builds and JSD "
+          "included. Novelty's cost per pair depends on the training set's size: scale from --train 1000. CPU min / "
+          "threads is the wall time on that many uncontended cores at perfect scaling; CPU/wall well below the thread "
+          "count means the process was waiting for a core)")
 
 if __name__ == "__main__":
     main()
