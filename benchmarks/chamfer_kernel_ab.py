@@ -19,7 +19,9 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import os
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -31,9 +33,15 @@ from metrics import shapes  # noqa: E402
 from spodify.metrics import meshes_to_pointclouds  # noqa: E402
 
 
-def load_kernels(path: str, k: int):
-    spec = importlib.util.spec_from_file_location(f"nn_kernels_ab{k}", path)
+def load_kernels(path: str, k: int, tmp: str):
+    """A copy of the file under a name of its own in a fresh folder, so that numba's disk
+    cache (kept beside the file, keyed by module) is neither read from nor written to the
+    project's: each version compiles once per run."""
+    copy = Path(tmp) / f"nn_kernels_ab{k}.py"
+    shutil.copyfile(path, copy)
+    spec = importlib.util.spec_from_file_location(copy.stem, copy)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[copy.stem] = mod  # numba's cache pickles refer to the module by name
     spec.loader.exec_module(mod)
     return mod
 
@@ -59,8 +67,9 @@ def main() -> None:
     X, Y = pcs[:k], pcs[k:]
     ii, jj = (a.ravel().astype(np.int64) for a in np.meshgrid(np.arange(k), np.arange(k), indexing="ij"))
     runs = []
+    tmp = tempfile.mkdtemp(prefix="chamfer_ab_")
     for n, path in enumerate(args.kernels):
-        nk = load_kernels(path, n)
+        nk = load_kernels(path, n, tmp)
         a, b = index(nk, X), index(nk, Y)
         nk.chamfer_pairs(*a, *b, ii[:2], jj[:2], np.empty(2))  # compile (or load the cache)
         c = time.process_time()
