@@ -7,7 +7,8 @@
 #   novelty_train     training shapes for novelty (null: all, the paper's protocol; N: the first N; 0: none)
 #   baselines         also score the oracle and a Gaussian on α beside run_dir (spodify.baselines)
 #   chamfer_threads   CPU threads of the Chamfer engine (null: all CPUs of this process)
-#   n_points, normalization (unit_cube, the paper's | unit_sphere, PointFlow's), seed, emd, device, regenerate
+#   emd, emd_method (auction | exact | sinkhorn), emd_eps   also MMD / COV / 1-NNA with EMD (slow)
+#   n_points, normalization (unit_cube, the paper's | unit_sphere, PointFlow's), seed, device, regenerate
 defaults:
   - evaluate_schema
   - _self_
