@@ -27,10 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from metrics import shapes  # noqa: E402
+from spodify.metrics import meshes_to_pointclouds
 
-from spodify.metrics import meshes_to_pointclouds  # noqa: E402
+
+def _shapes(n: int, seed: int) -> list:
+    """benchmarks/metrics.py's clouds (its ``shapes``), loaded by path."""
+    spec = importlib.util.spec_from_file_location("benchmark_metrics", Path(__file__).resolve().with_name("metrics.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.shapes(n, seed)
 
 
 def load_kernels(path: str, k: int, tmp: str):
@@ -63,7 +68,7 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=2048)
     args = ap.parse_args()
     k = args.pairs
-    pcs = meshes_to_pointclouds(shapes(2 * k, seed=0), n_points=args.points, seed=0, progress=False)
+    pcs = meshes_to_pointclouds(_shapes(2 * k, seed=0), n_points=args.points, seed=0, progress=False)
     X, Y = pcs[:k], pcs[k:]
     ii, jj = (a.ravel().astype(np.int64) for a in np.meshgrid(np.arange(k), np.arange(k), indexing="ij"))
     runs = []

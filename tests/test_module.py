@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import pytest
 import torch
@@ -18,7 +19,7 @@ def _module(**over) -> SpoDifyModule:
     cfg.model = OmegaConf.merge(cfg.model, {"width": 16, "depth": 2, "emb_dim": 8})
     for k, v in over.items():
         OmegaConf.update(cfg, k, v, merge=False)
-    return SpoDifyModule(cfg)
+    return SpoDifyModule.from_config(cfg)
 
 
 def _fill(net: torch.nn.Module, value: float) -> None:
@@ -115,3 +116,92 @@ def test_gradient_clip_val_overrides_and_zero_disables():
     m.configure_gradient_clipping(torch.optim.AdamW(m.net.parameters(), fused=False), gradient_clip_val=0.25)
     after = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in m.net.parameters()]))
     assert float(after) == pytest.approx(0.25, rel=1e-5)
+
+
+# ----------------------------------------------------------------------------- built parts (_target_)
+def test_the_module_receives_built_parts():
+    """SpoDifyModule(cfg, net, optimizer): the network it is given, the optimizer partial it is given."""
+    import functools
+
+    from spodify.diffusion.denoiser import MLPDenoiser
+
+    cfg = OmegaConf.structured(TrainConfig)
+    cfg.d = 6
+    net = MLPDenoiser(d=6, width=8, depth=1, emb_dim=8)
+    m = SpoDifyModule(cfg, net, functools.partial(torch.optim.SGD, lr=0.25))
+    assert m.net.model is net and m.net_ema.model is not net
+    opt = m.configure_optimizers()
+    assert type(opt) is torch.optim.SGD and opt.defaults["lr"] == 0.25  # no fused: SGD's partial did not ask for it
+    assert [p for g in opt.param_groups for p in g["params"]] == list(m.net.parameters())
+
+
+def _composed(*overrides: str):
+    from hydra import compose, initialize_config_dir
+
+    from spodify.config import register_configs
+
+    register_configs()
+    conf = Path(__file__).resolve().parents[1] / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base=None):
+        return compose("train", overrides=["d=6", *overrides])
+
+
+def test_parts_follow_the_command_line():
+    """model=mlp_small, optim.lr=…, optim._target_=…, loss.lambda=… reach the objects the module is made of."""
+    m = SpoDifyModule.from_config(_composed("model=mlp_small", "optim.lr=0.003", "loss.lambda=0.7"))
+    assert (m.net.model.width, m.net.model.depth) == (128, 2) and m.lam == 0.7
+    opt = m.configure_optimizers()
+    assert type(opt) is torch.optim.AdamW and opt.defaults["lr"] == 0.003 and opt.defaults["fused"] is True
+    assert opt.defaults["betas"] == (0.9, 0.999)
+    adam = SpoDifyModule.from_config(_composed("optim._target_=torch.optim.Adam", "optim.fused=false")).configure_optimizers()
+    assert type(adam) is torch.optim.Adam and not adam.defaults["fused"]
+
+
+def test_hydra_and_the_checkpoint_loader_build_the_same_network():
+    """Training builds F with hydra.utils.instantiate; Generator.from_checkpoint with build_network (torch only)."""
+    from spodify.diffusion.generator import build_network
+    from spodify.training.module import instantiate_parts
+
+    cfg = _composed("model=mlp_small")
+    torch.manual_seed(3)
+    net, _ = instantiate_parts(cfg)
+    torch.manual_seed(3)
+    plain = build_network(OmegaConf.to_container(cfg.model), 6)
+    assert type(net) is type(plain)
+    a, b = net.state_dict(), plain.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+# ----------------------------------------------------------------------------- logged sums, by name
+def test_training_sums_sit_in_their_named_slots():
+    """_accumulate adds L, L_α, L_C and the σ-binned sums where SumSlots says; the logged means follow."""
+    from spodify.diffusion.loss import LossTerms
+
+    m = _module(**{"monitor.sigma_bins": 3})
+    slots = m.hot.slots
+    assert (slots.bins, slots.size, slots.grad_norm) == (3, 10, 9)
+    edges = m.sigma_edges.exp()
+    sigma = torch.stack([edges[0] / 2, edges[1] * 2, edges[1] * 2])  # bin 0, then bin 2 twice (bin 1 empty)
+    terms = LossTerms(sigma=sigma, loss_alpha=torch.tensor([1.0, 2.0, 3.0]), loss_basis=torch.tensor([0.5, 0.5, 1.0]),
+                      loss=torch.tensor([1.0, 2.0, 4.0]))
+    m._accumulate(terms)
+    m.hot.acc[slots.grad_norm] += 5.0
+    acc = m.hot.acc
+    assert acc[slots.LOSS] == 7.0 and acc[slots.LOSS_ALPHA] == 6.0 and acc[slots.LOSS_BASIS] == 2.0
+    assert acc[slots.loss_by_sigma].tolist() == [1.0, 0.0, 6.0] and acc[slots.count_by_sigma].tolist() == [1.0, 0.0, 2.0]
+    metrics = m._interval_metrics(acc.tolist(), world=1)
+    low, _, high = m.sigma_bin_names()
+    assert metrics == {"train/loss": pytest.approx(7 / 3), "train/loss_alpha": 2.0, "train/loss_basis": pytest.approx(2 / 3),
+                       f"train_loss_by_sigma/{low}": 1.0, f"train_loss_by_sigma/{high}": 3.0, "train/grad_norm": 5.0}
+    assert m._interval_metrics(acc.tolist(), world=2)["train/loss"] == pytest.approx(7 / 6)  # sums over 2 ranks' samples
+
+
+def test_validation_means_come_from_the_named_sums():
+    from spodify.training.module import VAL_SUMS
+
+    m = _module()
+    logged = {}
+    m.log_dict = lambda metrics, **kw: logged.update(metrics)  # type: ignore[method-assign]
+    m._val_sums = torch.tensor([dict(loss=6.0, loss_alpha=4.0, loss_basis=2.0, count=3.0)[k] for k in VAL_SUMS], dtype=torch.float64)
+    m.on_validation_epoch_end()
+    assert logged == {"val/loss": 2.0, "val/loss_alpha": pytest.approx(4 / 3), "val/loss_basis": pytest.approx(2 / 3)}

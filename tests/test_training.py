@@ -30,7 +30,7 @@ def tiny_cfg(artifact_dir: Path, **over) -> OmegaConf:
     cfg.optim.lr = 2e-3
     cfg.monitor.log_every_n_steps = 10
     cfg.monitor.preview_every_n_steps = 0
-    cfg.trainer = {"max_steps": 60, "val_check_interval": 30, "accelerator": "cpu", "enable_progress_bar": False}
+    cfg.trainer.merge_with({"max_steps": 60, "val_check_interval": 30, "accelerator": "cpu", "enable_progress_bar": False})
     for k, v in over.items():
         OmegaConf.update(cfg, k, v, merge=False)
     return cfg
@@ -176,6 +176,23 @@ def test_checkpoint_contents_and_ema(trained):
     np.testing.assert_array_equal(module.sample_alpha(z, num_steps=8), gen.sample_alpha(z, num_steps=8))  # one code path
     alpha = gen.sample_alpha(torch.randn(3, 12), num_steps=8)
     assert alpha.shape == (3, 12) and np.isfinite(alpha).all()
+    assert info["config"]["optim"]["_target_"] == "torch.optim.AdamW" and info["config"]["optim"]["_partial_"] is True
+
+
+def test_a_checkpoint_from_before_optim_had_a_target_still_loads(trained, tmp_path):
+    """Runs saved before `optim._target_` (AdamW built in the module) load into the same module."""
+    from spodify.training.module import load_module
+
+    ckpt = torch.load(trained["run_dir"] / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)
+    for cfg in (ckpt["hyper_parameters"]["cfg"], ckpt["spodify"]["config"]):
+        del cfg["optim"]["_target_"], cfg["optim"]["_partial_"]
+        cfg["trainer"] = {"max_steps": 1000, "accelerator": "cpu"}  # a trainer dict as before TrainerConfig
+    old = tmp_path / "old.ckpt"
+    torch.save(ckpt, old)
+    module = load_module(old)
+    new = load_module(trained["run_dir"] / "checkpoints" / "last.ckpt")
+    assert all(torch.equal(p, q) for p, q in zip(module.net_ema.parameters(), new.net_ema.parameters()))
+    assert type(module.configure_optimizers()) is torch.optim.AdamW
 
 
 def test_resume_continues_at_saved_step(art, tmp_path):
@@ -262,3 +279,58 @@ def test_grad_clip_folded_into_fused_adamw_matches_clip_grad_norm():
             opt.step()
     for a, b in zip(nets[0].parameters(), nets[1].parameters()):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_lr_factor_warmup_stable_decay():
+    from spodify.training.module import lr_factor
+
+    assert [lr_factor(s, 100) for s in (0, 50, 99)] == [1.0, 1.0, 1.0]  # constant by default
+    assert lr_factor(0, 100, warmup_steps=4) == pytest.approx(0.25) and lr_factor(3, 100, warmup_steps=4) == 1.0
+    # decay over the last 20 of 100 steps: 1 up to step 80, then (100 - step) / 20, 0 at max_steps
+    assert lr_factor(79, 100, decay_steps=20) == 1.0 and lr_factor(80, 100, decay_steps=20) == 1.0
+    assert lr_factor(90, 100, decay_steps=20) == pytest.approx(0.5) and lr_factor(99, 100, decay_steps=20) == pytest.approx(0.05)
+    assert lr_factor(100, 100, decay_steps=20) == 0.0
+    assert lr_factor(0, 10, warmup_steps=5, decay_steps=20) == pytest.approx(0.2 * 0.5)  # both multiply
+
+
+def test_decay_schedule_follows_the_global_step_across_a_resume(art, tmp_path):
+    """A run trained at constant LR and resumed with optim.decay_steps decays over the last
+    steps of the new max_steps (the schedule reads the trainer's step, not its own counter)."""
+    import lightning.pytorch as pl
+
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 30}), run_dir=tmp_path)  # constant LR, no scheduler saved
+    cfg = tiny_cfg(art.root, **{"trainer.max_steps": 50, "optim.decay_steps": 10, "ckpt_path": "last"})
+    dm, module, trainer = build(cfg, tmp_path)
+    lrs: dict[int, float] = {}
+
+    class LR(pl.Callback):
+        def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+            lrs[trainer.global_step] = trainer.optimizers[0].param_groups[0]["lr"]
+
+    trainer.callbacks.append(LR())
+    trainer.fit(module, datamodule=dm, ckpt_path=resolve_ckpt_path("last", tmp_path))
+    lr = cfg.optim.lr
+    assert sorted(lrs)[0] == 30 and sorted(lrs)[-1] == 49
+    for step in range(30, 50):
+        assert lrs[step] == pytest.approx(lr * min(1.0, (50 - step) / 10)), step
+    assert lrs[49] == pytest.approx(lr * 0.1)
+
+
+def test_build_takes_the_trainer_keys_from_the_schema(art, tmp_path):
+    """lightning.Trainer gets TrainerConfig's values (the one place), trainer.* overrides and extra +trainer keys."""
+    from lightning.pytorch.callbacks import ModelSummary
+    from omegaconf import open_dict
+
+    from spodify.config import TrainerConfig
+
+    cfg = tiny_cfg(art.root)
+    cfg.trainer = OmegaConf.structured(TrainerConfig)  # no override at all
+    _, _, trainer = build(cfg, tmp_path, logger=False)
+    assert trainer.max_steps == TrainerConfig.max_steps == 40_000 and trainer.val_check_interval == 2000
+    assert trainer.log_every_n_steps == cfg.monitor.log_every_n_steps  # the monitor's, unless trainer names one
+    assert not any(isinstance(c, ModelSummary) for c in trainer.callbacks)  # enable_model_summary: false
+    cfg.trainer.max_steps = 7
+    with open_dict(cfg.trainer):
+        cfg.trainer.log_every_n_steps = 3  # as +trainer.log_every_n_steps=3
+    _, _, trainer = build(cfg, tmp_path, logger=False)
+    assert trainer.max_steps == 7 and trainer.log_every_n_steps == 3

@@ -65,16 +65,11 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-__all__ = ["CloudIndex", "chamfer_distance", "cloud_index", "default_threads", "nearest_chamfer", "pairwise_chamfer", "pairwise_emd", "resolve_device"]
+from spodify.device import resolve_device
+
+__all__ = ["CloudIndex", "chamfer_distance", "cloud_index", "default_threads", "nearest_chamfer", "pairwise_chamfer", "pairwise_emd"]
 
 ArrayLike = np.ndarray | torch.Tensor
-
-
-def resolve_device(device: str | torch.device | None) -> torch.device:
-    """``None`` -> CUDA if available, else CPU; anything else -> ``torch.device(device)``."""
-    if device is None:
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
 
 
 def _as_clouds(x: ArrayLike, name: str) -> torch.Tensor:
@@ -510,15 +505,17 @@ def pairwise_chamfer(
 
 
 def chamfer_distance(a: ArrayLike, b: ArrayLike, dtype: torch.dtype = torch.float64) -> float:
-    """CD between two clouds ``a (P, 3)`` and ``b (Q, 3)``, on CPU, float64 by default.
+    """CD between two clouds ``a (P, 3)`` and ``b (Q, 3)``: the kdtree engine on one pair, float64 by default.
+
+    Exact nearest neighbours, so any P and Q (100 000 surface samples per mesh in
+    ``generate.py mode=reconstruct``) cost about a second, not P x Q distances.
 
     Returns:
         The Chamfer distance in squared length units.
     """
-    ta = _as_clouds(torch.as_tensor(a)[None], "a").to(dtype)
-    tb = _as_clouds(torch.as_tensor(b)[None], "b").to(dtype)
-    with torch.inference_mode():
-        return float(_chamfer_batch(ta, tb, chunk=max(1, 2**20 // tb.shape[1]))[0])
+    x = _as_clouds(torch.as_tensor(np.asarray(a))[None], "a")
+    y = _as_clouds(torch.as_tensor(np.asarray(b))[None], "b")
+    return float(pairwise_chamfer(x, y, engine="kdtree", threads=1, progress=False, dtype=dtype)[0, 0])
 
 
 def _emd_pair(a: np.ndarray, b: np.ndarray, method: str) -> float:

@@ -1,6 +1,10 @@
 """LightningModule: EDM + MLP denoiser on α̂, loss L = (1 − λ) L_α + λ L_C, EMA of weights.
 
-A thin adapter around `spodify.diffusion`. It holds two copies of the preconditioned
+A thin adapter around `spodify.diffusion`, made of built objects as in
+lightning-hydra-template: the network F (`model._target_`) and the optimizer as a partial
+(`optim._target_`, `_partial_: true`), both from `instantiate_parts(cfg)`. The loss stays
+built here from `loss.*`: it needs the data statistics known only at setup, and its key
+`lambda` cannot be a Python argument name. It holds two copies of the preconditioned
 network, `net` (trained) and `net_ema` (the EMA, used for validation, previews and
 sampling — NVlabs/edm's layout), so the checkpoint's state dict carries both and
 resume needs nothing special. Per-step work stays on the device: loss terms and
@@ -26,19 +30,30 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from statistics import NormalDist
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import lightning.pytorch as pl
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torch import Tensor
+from torch import Tensor, nn
 
 from spodify.diffusion.denoiser import count_parameters
 from spodify.diffusion.edm import EDMPrecond
-from spodify.diffusion.generator import CHECKPOINT_KEY, Generator, build_network, check_artifact_hash, load_checkpoint
+from spodify.config import OptimConfig, as_dict
+from spodify.diffusion.generator import CHECKPOINT_KEY, Generator, check_artifact_hash, load_checkpoint
 from spodify.diffusion.loss import SpoDifyLoss
 from spodify.diffusion.normalize import AlphaNormalizer
+
+
+def lr_factor(step: int, max_steps: int, warmup_steps: int = 0, decay_steps: int = 0) -> float:
+    """Learning-rate multiplier at optimiser step ``step`` (0-based): linear warm-up over the
+    first ``warmup_steps``, constant, then linear decay to 0 over the last ``decay_steps`` of
+    ``max_steps`` (warmup-stable-decay; ``decay_steps = 0``: constant to the end)."""
+    f = min(1.0, (step + 1) / warmup_steps) if warmup_steps > 0 else 1.0
+    if decay_steps > 0 and max_steps > 0:
+        f *= min(1.0, max(0.0, (max_steps - step) / decay_steps))
+    return f
 
 
 def sigma_bin_edges(P_mean: float, P_std: float, bins: int) -> Tensor:
@@ -76,6 +91,9 @@ class SumSlots:
         return 4 + 2 * self.bins
 
 
+VAL_SUMS = ("loss", "loss_alpha", "loss_basis", "count")  # the validation sums (float64, one vector: one reduce)
+
+
 @dataclass
 class _HotState:
     """Settings and counters touched every training step."""
@@ -95,17 +113,44 @@ class _HotState:
     ema_params: Optional[list[Tensor]] = None
 
 
-class SpoDifyModule(pl.LightningModule):
-    """cfg: the training config (TrainConfig as a DictConfig or plain dict)."""
+OPTIMIZER_EXTRAS = ("warmup_steps", "decay_steps", "grad_clip")  # optim keys the module applies itself (not the optimizer's arguments)
 
-    def __init__(self, cfg: DictConfig | dict) -> None:
+
+def instantiate_parts(cfg: DictConfig | dict) -> tuple[nn.Module, Callable[..., torch.optim.Optimizer]]:
+    """The objects a SpoDifyModule is made of, from a training config by `_target_` (Hydra):
+
+      net        `model._target_` built with `d` (the raw network F; conf/model/)
+      optimizer  `optim._target_` as a partial (`_partial_: true`): the module calls it with its
+                 parameters (and `fused` where the device has the fused kernel)
+
+    A config saved before `optim` had a `_target_` gets OptimConfig's (AdamW).
+    """
+    from hydra.utils import instantiate
+
+    net = instantiate(cfg["model"], d=int(cfg["d"]))
+    optim = {**as_dict(OptimConfig()), **as_dict(cfg["optim"])}
+    optimizer = instantiate({k: v for k, v in optim.items() if k not in OPTIMIZER_EXTRAS}, _convert_="all")
+    return net, optimizer
+
+
+class SpoDifyModule(pl.LightningModule):
+    """The LightningModule of a run, made of built objects (lightning-hydra-template's split):
+
+    cfg: the training config (TrainConfig as a DictConfig or plain dict): EMA, loss, monitor
+    settings, and the record every checkpoint keeps; net: the raw network F (wrapped here in
+    EDMPrecond); optimizer: a partial that takes the parameters (`instantiate_parts` builds
+    both from cfg; `SpoDifyModule.from_config(cfg)` does all of it).
+    """
+
+    def __init__(self, cfg: DictConfig | dict, net: nn.Module, optimizer: Callable[..., torch.optim.Optimizer]) -> None:
         super().__init__()
         container = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True) if isinstance(cfg, DictConfig) else copy.deepcopy(cfg)
         self.save_hyperparameters({"cfg": container})
         self.cfg = OmegaConf.create(container)
         c = self.cfg
         self.d = int(c.d)
-        self.net = EDMPrecond(build_network(c.model, self.d), sigma_data=1.0)
+        self.net = EDMPrecond(net, sigma_data=1.0)
+        self.optimizer_factory = optimizer
         self.net_ema = copy.deepcopy(self.net).requires_grad_(False) if c.ema.enabled else None
         self.num_parameters = count_parameters(self.net)
         self.lam = float(c.loss["lambda"])
@@ -126,6 +171,11 @@ class SpoDifyModule(pl.LightningModule):
         self.t_train_start: Optional[float] = None
         self.interval_rates: list[float] = []
         self.replicas_in_sync: Optional[bool] = None  # set at the end of a multi-process fit
+
+    @classmethod
+    def from_config(cls, cfg: DictConfig | dict) -> "SpoDifyModule":
+        """The module of a training config, its parts built by `_target_` (`instantiate_parts`)."""
+        return cls(cfg, *instantiate_parts(cfg))
 
     # --------------------------------------------------------------------- data statistics
 
@@ -183,13 +233,20 @@ class SpoDifyModule(pl.LightningModule):
 
     def configure_optimizers(self):
         o = self.cfg.optim
-        fused = bool(o.fused) and self._fused_supported()
-        opt = torch.optim.AdamW(
-            self.net.parameters(), lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay, fused=fused or None
-        )
-        if o.warmup_steps and o.warmup_steps > 0:
-            warm = int(o.warmup_steps)
-            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: min(1.0, (step + 1) / warm))
+        factory = self.optimizer_factory
+        device_kwargs = {}
+        if "fused" in getattr(factory, "keywords", {}):  # optim.fused, where this device has the fused kernel
+            device_kwargs["fused"] = (bool(o.fused) and self._fused_supported()) or None
+        opt = factory(self.net.parameters(), **device_kwargs)
+        warm, decay = int(o.warmup_steps or 0), int(getattr(o, "decay_steps", 0) or 0)
+        if warm > 0 or decay > 0:
+            max_steps = int(self.trainer.max_steps) if self._trainer is not None else 0
+            if decay > 0 and max_steps <= 0:
+                raise ValueError("optim.decay_steps needs trainer.max_steps > 0 (the decay ends at max_steps)")
+            # the trainer's global step, not the scheduler's own counter: a run resumed from a
+            # checkpoint saved without this schedule still decays at the right steps
+            step_of = (lambda _: int(self.trainer.global_step)) if self._trainer is not None else (lambda n: n)
+            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda n: lr_factor(step_of(n), max_steps, warm, decay))
             return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
         return opt
 
@@ -297,6 +354,20 @@ class SpoDifyModule(pl.LightningModule):
         edges = [-math.inf] + self.sigma_edges.tolist() + [math.inf]
         return [f"{math.exp(a):.3g}-{math.exp(b):.3g}" for a, b in zip(edges[:-1], edges[1:])]
 
+    def _interval_metrics(self, sums: list[float], world: int) -> dict[str, float]:
+        """The means logged for one interval, from its sums laid out as `SumSlots` (added over `world` ranks)."""
+        hot, slots = self.hot, self.hot.slots
+        n = max(hot.acc_count * world, 1)  # equal batches on every rank (DeviceBatches / DistributedSampler)
+        metrics = {"train/loss": sums[slots.LOSS] / n, "train/loss_alpha": sums[slots.LOSS_ALPHA] / n,
+                   "train/loss_basis": sums[slots.LOSS_BASIS] / n}
+        for name, s, k in zip(self.sigma_bin_names(), sums[slots.loss_by_sigma], sums[slots.count_by_sigma]):
+            if k > 0:
+                metrics[f"train_loss_by_sigma/{name}"] = s / k
+        grad_norm = sums[slots.grad_norm] / world  # the same on every rank (gradients are all-reduced)
+        if grad_norm > 0:
+            metrics["train/grad_norm"] = grad_norm / hot.acc_steps
+        return metrics
+
     def _flush_logs(self, progress_bar: bool = True) -> None:
         hot = self.hot
         if hot.acc is None or hot.acc_steps == 0:
@@ -305,15 +376,7 @@ class SpoDifyModule(pl.LightningModule):
         acc = hot.acc
         if world > 1:  # every rank flushes at the same steps (acc_steps counts optimiser steps): one all-reduce
             acc = self.trainer.strategy.reduce(acc.clone(), reduce_op="sum")
-        v, slots = acc.tolist(), hot.slots
-        grad_norm = v[slots.grad_norm] / world  # the same on every rank (gradients are all-reduced)
-        n = max(hot.acc_count * world, 1)  # equal batches on every rank (DeviceBatches / DistributedSampler)
-        metrics = {"train/loss": v[slots.LOSS] / n, "train/loss_alpha": v[slots.LOSS_ALPHA] / n, "train/loss_basis": v[slots.LOSS_BASIS] / n}
-        for name, s, k in zip(self.sigma_bin_names(), v[slots.loss_by_sigma], v[slots.count_by_sigma]):
-            if k > 0:
-                metrics[f"train_loss_by_sigma/{name}"] = s / k
-        if grad_norm > 0:
-            metrics["train/grad_norm"] = grad_norm / hot.acc_steps
+        metrics = self._interval_metrics(acc.tolist(), world)
         now = time.perf_counter()
         if hot.t_log is not None:
             rate = hot.acc_steps / (now - hot.t_log)
@@ -372,26 +435,26 @@ class SpoDifyModule(pl.LightningModule):
 
     def on_validation_epoch_start(self) -> None:
         self._val_gen = torch.Generator(device=self.device).manual_seed(int(self.cfg.seed) + 12345)
-        self._val_sums = torch.zeros(4, device=self.device, dtype=torch.float64)
+        self._val_sums = torch.zeros(len(VAL_SUMS), device=self.device, dtype=torch.float64)
 
     @torch.no_grad()
     def validation_step(self, batch: Tensor | list[Tensor], batch_idx: int) -> None:
         y = batch[0] if isinstance(batch, (list, tuple)) else batch
         repeats = max(1, math.ceil(256 / max(1, y.shape[0])))
         terms = self._loss_fn()(self.denoiser, y.repeat(repeats, 1), V=self.V, generator=self._val_gen)
-        self._val_sums += torch.stack(
-            [terms.loss.sum(), terms.loss_alpha.sum(), terms.loss_basis.sum(), torch.tensor(float(terms.loss.numel()), device=self.device)]
-        ).double()
+        sums = {"loss": terms.loss.sum(), "loss_alpha": terms.loss_alpha.sum(), "loss_basis": terms.loss_basis.sum(),
+                "count": torch.tensor(float(terms.loss.numel()), device=self.device)}
+        self._val_sums += torch.stack([sums[name] for name in VAL_SUMS]).double()
 
     def on_validation_epoch_end(self) -> None:
         sums = self._val_sums
         if self._world_size() > 1:  # exact over all ranks' rows (whether every rank saw all rows or a shard)
             sums = self.trainer.strategy.reduce(sums.clone(), reduce_op="sum")
-        s = sums.tolist()
-        if s[3] == 0:
+        s = dict(zip(VAL_SUMS, sums.tolist()))
+        if s["count"] == 0:
             return
         self.log_dict(
-            {"val/loss": s[0] / s[3], "val/loss_alpha": s[1] / s[3], "val/loss_basis": s[2] / s[3]},
+            {f"val/{name}": s[name] / s["count"] for name in VAL_SUMS if name != "count"},
             prog_bar=False,
             on_step=False,
             on_epoch=True,
@@ -416,10 +479,10 @@ def load_module(ckpt_path: str | Path, device: str | torch.device = "cpu") -> Sp
     For sampling, `spodify.diffusion.generator.Generator.from_checkpoint` needs no Lightning.
     """
     ckpt = load_checkpoint(ckpt_path)
-    module = SpoDifyModule(ckpt["hyper_parameters"]["cfg"])
+    module = SpoDifyModule.from_config(ckpt["hyper_parameters"]["cfg"])
     module.on_load_checkpoint(ckpt)
     module.load_state_dict(ckpt["state_dict"])
     return module.to(device).eval()
 
 
-__all__ = ["SpoDifyModule", "check_artifact_hash", "load_module", "sigma_bin_edges", "CHECKPOINT_KEY"]
+__all__ = ["SpoDifyModule", "check_artifact_hash", "instantiate_parts", "load_module", "lr_factor", "sigma_bin_edges", "CHECKPOINT_KEY", "OPTIMIZER_EXTRAS"]
