@@ -10,7 +10,7 @@
 * :mod:`.mesh_quality`: connected components, watertightness, floaters.
 """
 
-from .chamfer import CloudIndex, chamfer_distance, cloud_index, pairwise_chamfer, pairwise_emd
+from .chamfer import CloudIndex, chamfer_distance, cloud_index, nearest_chamfer, pairwise_chamfer, pairwise_emd
 from .generation import (
     generation_metrics,
     jsd_between_point_cloud_sets,
@@ -28,6 +28,7 @@ __all__ = [
     "CloudIndex",
     "chamfer_distance",
     "cloud_index",
+    "nearest_chamfer",
     "pairwise_chamfer",
     "pairwise_emd",
     "generation_metrics",

@@ -31,7 +31,10 @@ small matrices, so that there are about 16), run by worker threads (Python threa
 kernel releases the GIL) that take the next tile when they finish one, so a thread that
 a shared machine deschedules delays only its own tile (numba's ``prange`` splits the
 work statically, and one descheduled thread would hold up all); with ``resume_dir``
-every finished tile is kept and an interrupted call resumes.
+every finished tile is kept and an interrupted call resumes. :func:`nearest_chamfer`
+finds each cloud's nearest cloud of another set (novelty) without the matrix: pairs are
+computed with the best CD so far as a limit and stop once they exceed it, with the same
+results as the matrix's ``min`` / ``argmin``.
 
 **torch** (GPU; also runs on CPU): brute force, squared distances by the expansion
 ``|a|^2 + |b|^2 - 2 a.b``, written as one batched matrix product of augmented
