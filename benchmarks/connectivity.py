@@ -6,18 +6,24 @@ do not see: shapes that decode in one piece. Three tables, each optional:
 
 * ``--sampler``: the run's sampler against other settings (steps, churn, σ_min, ρ, latent
   temperature); each setting is a JSON object of `spodify.diffusion.sampling.sample` keywords
-  plus ``temperature`` (latents × t).
+  plus ``temperature`` (latents × t) and ``guidance`` (the autoguidance weight; default the run's).
 * ``--truncate K …``: samples and the oracle decoded from their first K features (the rest
   set to the training mean): where in the spectrum the breaks are.
 * ``--renoise S …``: held-out shapes noised to σ = S (in α̂) and sampled back down to 0 by the
   model (SDEdit): small S tests the model's fine denoising, large S its choice of the coarse
   shape; where the share drops is the noise range that breaks the samples.
+* ``--guidance W … [--guide CKPT]``: autoguidance (Karras et al. 2024): the run's network guided
+  by a weaker one — the run's own guide (trained with guide.enabled=true), or the main EMA
+  network of another checkpoint on the same artifact (a smaller run, an earlier snapshot) —
+  D = D_guide + w (D_run − D_guide), at each weight w (1 = the run alone).
 * ``--ceilings``: the same share for rows that are not generated — the basis's fit rows,
   projected training rows, held-out chairs projected onto the basis, and the oracle with
   Gaussian noise of a given size per feature in α̂.
 
     python benchmarks/connectivity.py outputs/train/<run> --sampler --truncate 512 256 192 --ceilings
     python benchmarks/connectivity.py <run> --renoise 0.02 0.1 0.3 1 3 80 --samples 100
+    python benchmarks/connectivity.py <run> --guidance 1 1.5 2 3          # the run's own guide
+    python benchmarks/connectivity.py <run> --guide <run>/checkpoints/<early>.ckpt --guidance 2
     python benchmarks/connectivity.py <run> --sampler-settings '{"num_steps": 32}' '{"S_churn": 40, "S_min": 0.05, "S_max": 50, "S_noise": 1.003}'
 """
 
@@ -26,12 +32,13 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from spodify.diffusion.generator import Generator, last_checkpoint
-from spodify.diffusion.sampling import sample_heun, sigmas
+from spodify.diffusion.sampling import autoguided, sample, sample_heun, sigmas
 from spodify.encoder.artifact import SpectralArtifact
 from spodify.encoder.decode import SpectralDecoder
 from spodify.metrics.mesh_quality import mesh_quality
@@ -78,6 +85,8 @@ def main() -> None:
     ap.add_argument("--sampler-settings", nargs="*", default=None, help="JSON objects instead of the default sweep")
     ap.add_argument("--truncate", nargs="*", type=int, default=[], help="decode from the first K features")
     ap.add_argument("--renoise", nargs="*", type=float, default=[], help="σ levels for the held-out SDEdit test")
+    ap.add_argument("--guide", default=None, help="a checkpoint (or run directory) of a weaker model on the same artifact")
+    ap.add_argument("--guidance", nargs="*", type=float, default=[], help="autoguidance weights w (1 = no guidance)")
     ap.add_argument("--ceilings", action="store_true")
     ap.add_argument("--noise", nargs="*", type=float, default=[0.02, 0.05, 0.1, 0.2], help="per-feature noise in α̂ for --ceilings")
     args = ap.parse_args()
@@ -90,7 +99,8 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     oracle = train[rng.choice(len(train), min(args.samples, len(train)), replace=False)]
     latents = torch.randn(args.samples, gen.d, generator=torch.Generator().manual_seed(args.seed))
-    print(f"run {args.run_dir}: d = {gen.d}, {len(train)} training rows, {args.samples} samples, sampler {gen.sampler}")
+    print(f"run {args.run_dir}: d = {gen.d}, {len(train)} training rows, {args.samples} samples, sampler {gen.sampler}, "
+          f"guidance {gen.guidance} (the run's; --sampler, --truncate and --ceilings sample with it, --renoise without)")
 
     settings = [json.loads(s) for s in args.sampler_settings] if args.sampler_settings else (DEFAULT_SETTINGS if args.sampler else [])
     rows = []
@@ -98,14 +108,37 @@ def main() -> None:
         t0 = time.perf_counter()
         kw = dict(s)
         temperature = float(kw.pop("temperature", 1.0))
+        guidance = kw.pop("guidance", None)  # autoguidance weight (None: the run's)
         if kw.get("S_churn"):
             kw["generator"] = torch.Generator().manual_seed(args.seed + 1)
-        a = gen.sample_alpha(latents * temperature, **kw)
+        a = gen.sample_alpha(latents * temperature, guidance=guidance, **kw)
         q = score(dec, a)
         rows.append([json.dumps(s) if s else "the run's sampler", q["single %"], q["components"], q["floaters %"], std_ratio(a, train),
                      f"{time.perf_counter() - t0:.0f}"])
     if rows:
         table("sampler settings", ["setting", "single %", "components", "floaters %", "std ratio (1-32 / 33-256 / 257-d)", "s"], rows)
+
+    if args.guidance:
+        if args.guide is None and gen.guide is None:
+            ap.error("--guidance needs --guide, or a run trained with guide.enabled=true")
+        if args.guide is None:
+            guide_net, name = gen.guide, "the run's own guide (guide_ema)"
+        else:
+            path = Path(args.guide)
+            other = Generator.from_checkpoint(last_checkpoint(path) if path.is_dir() else path, device="cpu")
+            if other.info.get("artifact_hash") != gen.info.get("artifact_hash"):
+                ap.error(f"{args.guide} was trained on another artifact than {args.run_dir}")
+            guide_net, name = other.net, f"{args.guide} (its main EMA network)"
+        print(f"guide: {name}, {sum(p.numel() for p in guide_net.parameters())} parameters")
+        rows = []
+        for w in args.guidance:
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                x = sample(autoguided(gen.net.eval(), guide_net.eval(), w), latents, **gen.sampler)
+            a = gen.normalizer.denormalize(x.cpu().numpy())
+            q = score(dec, a)
+            rows.append([w, q["single %"], q["components"], q["floaters %"], std_ratio(a, train), f"{time.perf_counter() - t0:.0f}"])
+        table("autoguidance", ["w", "single %", "components", "floaters %", "std ratio (1-32 / 33-256 / 257-d)", "s"], rows)
 
     if args.truncate or args.ceilings:
         samples = gen.sample_alpha(latents)

@@ -6,6 +6,8 @@
 #   num_samples       null: as many as references (the protocol); max_references: a cap on them
 #   novelty_train     training shapes for novelty (null: all, the paper's protocol; N: the first N; 0: none)
 #   baselines         also score the oracle and a Gaussian on α beside run_dir (spodify.baselines)
+#   guidance          with run_dir: the autoguidance weight to sample with (null: the run's; 1: off)
+#   guidance_interval with run_dir: [lo, hi], the σ range where guidance applies (null: the run's)
 #   chamfer_threads   CPU threads of the Chamfer engine (null: all CPUs of this process)
 #   emd, emd_method (auction | exact | sinkhorn), emd_eps   also MMD / COV / 1-NNA with EMD (slow)
 #   n_points, normalization (unit_cube, the paper's | unit_sphere, PointFlow's), seed, device, regenerate

@@ -9,6 +9,8 @@
 #   d, inputs, max_shapes, n_points          mode=reconstruct: d features, meshes outside the data set,
 #                                            shapes per split, surface samples for the Chamfer distance
 #   interpolate_ids, interpolate_steps, interpolate_space (latent: PF-ODE inversion + slerp | alpha)
+#   guidance          autoguidance weight (null: the run's guide.weight; 1: the main network alone)
+#   guidance_interval [lo, hi]: the σ range where guidance applies (null: the run's guide.sigma_lo/hi)
 #   sampler.*         num_steps, sigma_min, sigma_max, rho, S_churn, S_min, S_max, S_noise: the EDM Heun
 #                     sampler (spodify.config.SamplerConfig), e.g. sampler.num_steps=32
 defaults:

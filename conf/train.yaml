@@ -9,6 +9,9 @@
 #              warmup_steps, decay_steps (linear decay to 0 over the last steps of trainer.max_steps)
 #              and grad_clip (global norm, folded into fused AdamW) are the module's
 #   ema.*      decay, enabled, warmup, update_every
+#   guide.*    autoguidance: enabled (train a weaker denoiser beside the main one), weight (the guidance
+#              weight generation uses; 1: off), sigma_lo / sigma_hi (the σ range where it applies),
+#              model (its network by _target_; mlp_small's sizes)
 #   sampler.*  the EDM sampler of the training previews (spodify.config.SamplerConfig)
 #   monitor.*  log_every_n_steps, preview_every_n_steps, num_preview_samples, preview_sampler_steps, sigma_bins, …
 #   model=…    conf/model/ (the network F, built by _target_ with d); trainer=…  conf/trainer/ (lightning.Trainer's arguments)

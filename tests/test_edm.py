@@ -205,3 +205,64 @@ def test_sampler_defaults_are_the_sampler_config():
         params = inspect.signature(fn).parameters
         named = {heun_names.get(k, k): p.default for k, p in params.items() if heun_names.get(k, k) in cfg}
         assert named and named == {k: cfg[k] for k in named}, fn.__name__
+
+
+def test_autoguidance_matches_the_closed_form_for_two_gaussians():
+    """Model N(0, a), guide N(0, b) per feature: D_w = c(σ) x with c = w a/(a+σ²) + (1−w) b/(b+σ²),
+    so the PF-ODE ends at x(0) = x(σ_max) (a/(a+σ_max²))^{w/2} (b/(b+σ_max²))^{(1−w)/2}: a variance
+    of a^w b^{1−w} — for w > 1 and a guide broader than the model, sharper than the model itself."""
+    from spodify.diffusion.sampling import autoguided
+
+    d = 32
+    a = torch.logspace(-3, 0, d, dtype=torch.float64)  # the model's variances
+    b = 2.0 * a  # a weaker guide: twice as broad
+    model = lambda x, s: x * a / (a + s.reshape(-1, 1) ** 2)  # noqa: E731
+    guide = lambda x, s: x * b / (b + s.reshape(-1, 1) ** 2)  # noqa: E731
+    z = torch.randn(64, d, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    S = 80.0
+    for w in (0.0, 1.0, 2.0, 3.0):
+        exact = z * S * (a / (a + S**2)) ** (w / 2) * (b / (b + S**2)) ** ((1 - w) / 2)
+        rel = {}
+        for n in (32, 64, 128):
+            x = sample(autoguided(model, guide, w), z, num_steps=n, sigma_max=S)
+            rel[n] = ((x - exact).norm(dim=1) / exact.norm(dim=1)).max().item()
+        assert rel[128] < 3e-3, (w, rel)  # measured 1.0e-3 (w = 0) to 2.1e-3 (w = 3)
+        assert rel[32] > 3 * rel[64] > 9 * rel[128], (w, rel)  # Heun's second order, guided or not
+    # w = 1 is the model alone, bit for bit; w = 0 the guide alone.
+    torch.testing.assert_close(sample(autoguided(model, guide, 1.0), z, num_steps=16), sample(model, z, num_steps=16), rtol=0, atol=0)
+    torch.testing.assert_close(sample(autoguided(model, guide, 0.0), z, num_steps=16), sample(guide, z, num_steps=16))
+    # w = 2 halves the log-variance gap the other way: variance a²/b = a/2 (checked on the endpoint above; here its spread)
+    x2 = sample(autoguided(model, guide, 2.0), z.repeat(64, 1), num_steps=64)
+    ratio = (x2.var(0) / (a / 2)).mean().item()
+    assert 0.8 < ratio < 1.2
+
+
+def test_autoguidance_rejects_a_non_finite_weight():
+    from spodify.diffusion.sampling import autoguided
+
+    with pytest.raises(ValueError, match="finite"):
+        autoguided(lambda x, s: x, lambda x, s: x, float("nan"))
+
+
+def test_autoguidance_interval_guides_only_inside_it():
+    """Inside [lo, hi] D_w = D_g + w (D_m − D_g); outside, D_m exactly; the guide is not called there."""
+    from spodify.diffusion.sampling import autoguided
+
+    calls = []
+    model = lambda x, s: x * 0.5  # noqa: E731
+    guide = lambda x, s: calls.append(float(s.max())) or x * 0.25  # noqa: E731
+    D = autoguided(model, guide, 3.0, sigma_lo=0.1, sigma_hi=1.0)
+    x = torch.ones(2, 3, dtype=torch.float64)
+    for s, expected in ((0.05, 0.5), (0.1, 0.25 + 3 * 0.25), (0.5, 1.0), (1.0, 1.0), (2.0, 0.5)):
+        torch.testing.assert_close(D(x, torch.tensor(s, dtype=torch.float64)), x * expected)
+    assert calls == [0.1, 0.5, 1.0]
+    # through the sampler: guidance only below σ = 1 changes the samples, and less than guidance everywhere
+    a, b = torch.logspace(-3, 0, 8, dtype=torch.float64), None
+    b = 2.0 * a
+    m = lambda x, s: x * a / (a + s.reshape(-1, 1) ** 2)  # noqa: E731
+    g = lambda x, s: x * b / (b + s.reshape(-1, 1) ** 2)  # noqa: E731
+    z = torch.randn(16, 8, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    alone, low, full = (sample(f, z, num_steps=32) for f in (m, autoguided(m, g, 3.0, 0.0, 1.0), autoguided(m, g, 3.0)))
+    assert 0 < (low - alone).norm() < (full - alone).norm()
+    with pytest.raises(ValueError, match="interval"):
+        autoguided(m, g, 2.0, sigma_lo=2.0, sigma_hi=1.0)

@@ -179,7 +179,7 @@ def test_training_sums_sit_in_their_named_slots():
 
     m = _module(**{"monitor.sigma_bins": 3})
     slots = m.hot.slots
-    assert (slots.bins, slots.size, slots.grad_norm) == (3, 10, 9)
+    assert (slots.bins, slots.size, slots.grad_norm, slots.guide_loss) == (3, 11, 9, 10)
     edges = m.sigma_edges.exp()
     sigma = torch.stack([edges[0] / 2, edges[1] * 2, edges[1] * 2])  # bin 0, then bin 2 twice (bin 1 empty)
     terms = LossTerms(sigma=sigma, loss_alpha=torch.tensor([1.0, 2.0, 3.0]), loss_basis=torch.tensor([0.5, 0.5, 1.0]),

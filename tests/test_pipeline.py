@@ -143,3 +143,24 @@ def test_train_rows_all_adds_the_projected_shapes_never_the_heldout(real):
     assert set(art.reference_ids).isdisjoint(art.training_rows(8, include_projected=True)[1])
     with pytest.raises(ValueError, match="train_rows"):
         SpectralDataModule(d=8, artifact_dir=art.root, train_rows="everything")
+
+
+def test_evaluate_samples_a_guided_run_at_the_asked_weight(real):
+    """evaluate.py guidance=w: samples drawn at w (null: the run's guide.weight), drawn again when w changes."""
+    art, base = real
+    cfg = OmegaConf.structured(TrainConfig)
+    cfg.artifact_dir, cfg.d, cfg.batch_size = str(art.root), 8, 8
+    cfg.model = OmegaConf.merge(cfg.model, {"width": 32, "depth": 1, "emb_dim": 16})
+    cfg.guide.merge_with({"enabled": True, "weight": 2.5, "model": {"width": 8, "depth": 1, "emb_dim": 8}})
+    cfg.monitor.preview_every_n_steps = 0
+    cfg.trainer.merge_with({"max_steps": 20, "val_check_interval": 20, "accelerator": "cpu", "enable_progress_bar": False})
+    run_dir = base / "guided"
+    train(cfg, run_dir=run_dir)
+    kw = dict(run_dir=str(run_dir), n_points=128, progress=False, device="cpu", baselines=False, novelty_train=0)
+    runs = {}
+    for w in (None, 1.0):
+        result = evaluate(EvaluateConfig(guidance=w, out_dir=str(base / f"guided_eval_{w}"), **kw))
+        gen = json.loads((run_dir / "samples" / "generation.json").read_text())
+        assert gen["guidance"] == result["guidance"] == (2.5 if w is None else w)
+        runs[w] = np.load(run_dir / "samples" / "alpha.npy")
+    assert not np.allclose(runs[None], runs[1.0])

@@ -123,6 +123,32 @@ class ModelConfig:
     fourier_scale: float = 1.0
 
 
+def _guide_network() -> ModelConfig:
+    return ModelConfig(width=128, depth=2, emb_dim=64)  # model=mlp_small's sizes: 0.24M parameters at d = 512
+
+
+@dataclass
+class GuideConfig:
+    """Autoguidance (Karras et al. 2024, "Guiding a diffusion model with a bad version of itself").
+
+    enabled: train a weaker denoiser beside the main one, in the same run, on the same batches
+      (its own AdamW at optim.lr, its own EMA at ema.decay); generation then samples
+      D = D_guide + weight (D_main − D_guide), pushing each step away from where the weaker
+      network puts its mass (the blends between training shapes) towards where the main one is sure;
+    weight: the guidance weight w generation uses (1: the main network alone, the guide unused);
+      generate.py / evaluate.py `guidance=` overrides it;
+    sigma_lo, sigma_hi: the noise levels σ (in α̂ units) where guidance applies, the main network
+      alone outside (Kynkäänniemi et al. 2024); default everywhere;
+    model: the guide's network by `_target_` (default: model=mlp_small's sizes, 0.24M parameters).
+    """
+
+    enabled: bool = False
+    weight: float = 2.0
+    sigma_lo: float = 0.0
+    sigma_hi: float = float("inf")
+    model: ModelConfig = field(default_factory=_guide_network)
+
+
 @dataclass
 class OptimConfig:
     """The optimizer, built by `_target_` as a partial that the module calls with the network's
@@ -248,6 +274,7 @@ class TrainConfig:
     paths: PathsConfig = field(default_factory=PathsConfig)
     loss: LossConfig = field(default_factory=LossConfig)  # type: ignore[valid-type]
     model: ModelConfig = field(default_factory=ModelConfig)
+    guide: GuideConfig = field(default_factory=GuideConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     ema: EMAConfig = field(default_factory=EMAConfig)
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
@@ -279,6 +306,8 @@ class GenerateConfig:
     gallery_max: int = 16
     device: str = "auto"
     progress: bool = True
+    guidance: Optional[float] = None  # autoguidance weight (null: the run's guide.weight; 1: no guidance)
+    guidance_interval: Optional[list[float]] = None  # [lo, hi]: σ where it applies (null: the run's guide.sigma_lo/hi)
     data: DataConfig = field(default_factory=DataConfig)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     paths: PathsConfig = field(default_factory=PathsConfig)
@@ -314,6 +343,7 @@ __all__ = [
     "PathsConfig",
     "LossConfig",
     "ModelConfig",
+    "GuideConfig",
     "OptimConfig",
     "EMAConfig",
     "SamplerConfig",
@@ -473,6 +503,18 @@ def _check_train(c: _Checks) -> None:
     c.number("model.mlp_ratio", 0.0, lo_open=True)
     c.number("model.dropout", 0.0, 1.0, hi_open=True)
     c.choice("model.embedding", EMBEDDINGS)
+    c.choice("guide.enabled", (True, False))
+    c.number("guide.weight", 0.0)
+    c.number("guide.sigma_lo", 0.0)
+    c.number("guide.sigma_hi", 0.0)
+    lo, hi = cfg_value(c.cfg, "guide.sigma_lo"), cfg_value(c.cfg, "guide.sigma_hi")
+    if isinstance(lo, (int, float)) and isinstance(hi, (int, float)) and lo > hi:
+        c.problems.append(f"guide.sigma_lo={lo!r} must not exceed guide.sigma_hi={hi!r}")
+    if cfg_value(c.cfg, "guide.enabled") is True:
+        c.number("guide.model.width", 1, integer=True)
+        c.number("guide.model.depth", 1, integer=True)
+        c.number("guide.model.emb_dim", 1, integer=True)
+        c.dotted_name("guide.model._target_")
     c.number("loss.lambda", 0.0, 1.0)
     c.choice("loss.basis_mode", BASIS_MODES)
     c.number("loss.P_std", 0.0, lo_open=True)
@@ -510,6 +552,7 @@ def _check_generate(c: _Checks) -> None:
     c.choice("interpolate_space", INTERPOLATE_SPACES)
     c.choice("mesh_format", MESH_FORMATS)
     c.number("gallery_max", 0, integer=True)
+    c.number("guidance", 0.0, optional=True)
 
 
 def validate_config(cfg: Any, kind: str) -> None:
@@ -542,6 +585,7 @@ def validate_config(cfg: Any, kind: str) -> None:
         c.number("max_references", 1, optional=True, integer=True)
         c.number("novelty_train", 0, optional=True, integer=True)
         c.number("chamfer_threads", 1, optional=True, integer=True)
+        c.number("guidance", 0.0, optional=True)
         c.choice("emd", (True, False))
         c.choice("emd_method", EMD_METHODS)
         c.number("emd_eps", 0.0, lo_open=True)

@@ -8,6 +8,11 @@ object (`SpoDifyModule.generator()`), so training previews and generate.py share
 code path. A checkpoint's "spodify" entry (CHECKPOINT_KEY) carries what sampling needs
 besides the weights: α_min, α_max, σ_data, d, the artifact's path and content hash and
 the run's full config (whose `model` node names the network by `_target_`).
+
+A run trained with `guide.enabled` also carries a weaker network (`guide_ema.*`): the
+generator then samples with autoguidance at the run's `guide.weight`
+(`spodify.diffusion.sampling.autoguided`); `sample_alpha(..., guidance=w)` overrides it
+(1: the main network alone).
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from __future__ import annotations
 import importlib
 from dataclasses import fields
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
 import numpy as np
 import torch
@@ -25,7 +30,7 @@ from spodify.config import SamplerConfig
 from spodify.device import resolve_device
 from spodify.diffusion.edm import EDMPrecond
 from spodify.diffusion.normalize import AlphaNormalizer
-from spodify.diffusion.sampling import invert, sample
+from spodify.diffusion.sampling import autoguided, invert, sample
 
 CHECKPOINT_KEY = "spodify"
 SAMPLER_KEYS = tuple(f.name for f in fields(SamplerConfig))  # num_steps, sigma_min, …, S_noise
@@ -81,14 +86,21 @@ class Generator:
 
     net: the EDMPrecond to sample from (the EMA network of a run); normalizer: α ↔ α̂;
     sampler: default sampler settings (a run's `sampler` config), overridable per call;
-    info: the checkpoint facts (artifact path and hash, σ_data, d, config).
+    info: the checkpoint facts (artifact path and hash, σ_data, d, config);
+    guide: the weaker EDMPrecond of autoguidance (None: no guidance), guidance: its weight w,
+    guidance_interval: the σ range (lo, hi) where it applies (the run's guide.sigma_lo/hi).
     """
 
-    def __init__(self, net: EDMPrecond, normalizer: AlphaNormalizer, sampler: Optional[dict] = None, info: Optional[dict] = None) -> None:
+    def __init__(self, net: EDMPrecond, normalizer: AlphaNormalizer, sampler: Optional[dict] = None, info: Optional[dict] = None,
+                 guide: Optional[EDMPrecond] = None, guidance: float = 1.0,
+                 guidance_interval: tuple[float, float] = (0.0, float("inf"))) -> None:
         self.net = net
         self.normalizer = normalizer
         self.sampler = sampler_kwargs(sampler or {})
         self.info = dict(info or {})
+        self.guide = guide
+        self.guidance = float(guidance) if guide is not None else 1.0
+        self.guidance_interval = tuple(float(v) for v in guidance_interval)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "auto") -> "Generator":
@@ -100,13 +112,45 @@ class Generator:
         state = ckpt["state_dict"]
         prefix = "net_ema." if any(k.startswith("net_ema.") for k in state) else "net."
         net.load_state_dict({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
+        guide, weight, interval = None, 1.0, (0.0, float("inf"))
+        guide_cfg = cfg.get("guide") or {}
+        if guide_cfg.get("enabled"):
+            guide = EDMPrecond(build_network(guide_cfg["model"], int(cfg["d"])), sigma_data=float(info["sigma_data"]))
+            gprefix = "guide_ema." if any(k.startswith("guide_ema.") for k in state) else "guide."
+            guide.load_state_dict({k[len(gprefix):]: v for k, v in state.items() if k.startswith(gprefix)})
+            weight = float(guide_cfg.get("weight", 1.0))
+            interval = (float(guide_cfg.get("sigma_lo", 0.0)), float(guide_cfg.get("sigma_hi", float("inf"))))
         normalizer = AlphaNormalizer(np.asarray(info["alpha_min"], dtype=np.float64), np.asarray(info["alpha_max"], dtype=np.float64))
-        gen = cls(net, normalizer, cfg.get("sampler"), dict(info, checkpoint=str(path)))
+        gen = cls(net, normalizer, cfg.get("sampler"), dict(info, checkpoint=str(path)), guide=guide, guidance=weight,
+                  guidance_interval=interval)
         return gen.to(resolve_device(device))
 
     def to(self, device: str | torch.device) -> "Generator":
         self.net.to(device).eval()
+        if self.guide is not None:
+            self.guide.to(device).eval()
         return self
+
+    def set_guidance(self, weight: Optional[float], interval: Optional[Sequence[float]] = None) -> "Generator":
+        """Use autoguidance weight `weight` (None: keep the run's; 1: the main network alone) and the σ
+        interval [lo, hi] where it applies (None: keep the run's) from now on."""
+        if interval is not None:
+            lo, hi = (float(v) for v in interval)
+            autoguided(self.net, self.net, 1.0, lo, hi)  # checks the interval
+            self.guidance_interval = (lo, hi)
+        if weight is not None:
+            self.denoiser(weight)  # raises if there is no guide to guide with
+            self.guidance = float(weight)
+        return self
+
+    def denoiser(self, guidance: Optional[float] = None):
+        """D(x; σ) to sample: the network, or the autoguided pair at weight `guidance` (None: the run's)."""
+        w = self.guidance if guidance is None else float(guidance)
+        if w == 1.0:
+            return self.net
+        if self.guide is None:
+            raise ValueError(f"guidance={w} needs a guide network: this run was trained without one (guide.enabled=false)")
+        return autoguided(self.net, self.guide, w, *self.guidance_interval)
 
     @property
     def d(self) -> int:
@@ -131,24 +175,31 @@ class Generator:
         return str(self.config.get("train_rows", "fit")) == "all"
 
     @torch.no_grad()
-    def sample_alpha(self, latents: Tensor, progress: bool = False, **sampler_overrides: Any) -> np.ndarray:
-        """Latents (B, d) standard normal → denormalised α (B, d) float64 numpy."""
+    def sample_alpha(self, latents: Tensor, progress: bool = False, guidance: Optional[float] = None, **sampler_overrides: Any) -> np.ndarray:
+        """Latents (B, d) standard normal → denormalised α (B, d) float64 numpy.
+
+        guidance: the autoguidance weight (None: the run's `guide.weight`, or 1 without a guide).
+        """
         kw = dict(self.sampler, **sampler_overrides)
-        was_training = self.net.training
-        self.net.eval()
+        nets = [n for n in (self.net, self.guide) if n is not None]
+        was_training = [n.training for n in nets]
+        for n in nets:
+            n.eval()
         try:
-            x = sample(self.net, latents.to(self.device), progress=progress, **kw)
+            x = sample(self.denoiser(guidance), latents.to(self.device), progress=progress, **kw)
         finally:
-            self.net.train(was_training)
+            for n, t in zip(nets, was_training):
+                n.train(t)
         return self.normalizer.denormalize(x.cpu().numpy())
 
     @torch.no_grad()
-    def invert_alpha(self, alpha: np.ndarray, progress: bool = False, **sampler_overrides: Any) -> Tensor:
-        """α (B, d) → latents (B, d) float64 on the CPU, by running the ODE upwards (`invert`)."""
+    def invert_alpha(self, alpha: np.ndarray, progress: bool = False, guidance: Optional[float] = None, **sampler_overrides: Any) -> Tensor:
+        """α (B, d) → latents (B, d) float64 on the CPU, by running the ODE upwards (`invert`) with
+        the denoiser `sample_alpha` uses (the same guidance), so the two are each other's inverse."""
         kw = dict(self.sampler, **sampler_overrides)
         kw = {k: kw[k] for k in ("num_steps", "sigma_min", "sigma_max", "rho") if k in kw}
         y = torch.as_tensor(self.normalizer.normalize(alpha), dtype=torch.float32, device=self.device)
-        return invert(self.net, y, progress=progress, **kw).cpu()
+        return invert(self.denoiser(guidance), y, progress=progress, **kw).cpu()
 
 
 __all__ = ["Generator", "CHECKPOINT_KEY", "build_network", "check_artifact_hash", "last_checkpoint", "load_checkpoint", "sampler_kwargs"]

@@ -15,6 +15,12 @@ are float64; the state is cast to the model's dtype only for the denoiser call
 
 `sample` and `invert` are the convenience forms the rest of spodify calls (latents of
 unit variance in, clean α̂ out, and back); their defaults are `SamplerConfig`'s.
+
+Autoguidance (Karras et al. 2024, "Guiding a diffusion model with a bad version of itself")
+is a denoiser, not a solver: `autoguided(model, guide, w)` returns
+D_w(x; σ) = D_guide(x; σ) + w (D_model(x; σ) − D_guide(x; σ)), which any solver samples.
+w = 1 is the model alone; w > 1 pushes each step away from where the weaker guide
+puts its mass, towards the regions the model is sure of.
 """
 
 from __future__ import annotations
@@ -72,6 +78,33 @@ def float64_denoiser(model: Denoiser) -> Callable[[Tensor, Tensor], Tensor]:
 
     def D(x: Tensor, sigma: Tensor) -> Tensor:
         return model(x.to(dtype), sigma.expand(x.shape[0]).to(dtype)).to(torch.float64)
+
+    return D
+
+
+def autoguided(model: Denoiser, guide: Denoiser, weight: float, sigma_lo: float = 0.0,
+               sigma_hi: float = math.inf) -> Callable[[Tensor, Tensor], Tensor]:
+    """D_w = D_guide + w (D_model − D_guide) for σ in [sigma_lo, sigma_hi], D_model elsewhere:
+    (B, d) float64 x, σ → (B, d) float64.
+
+    model, guide: denoisers D(x: (B, d), σ: (B,)) on the same normalised α̂ (each is called in
+    its own parameters' dtype). weight = 1 returns the model's output exactly. The interval
+    (Kynkäänniemi et al. 2024, "Applying guidance in a limited interval") decides by the
+    batch's largest σ, so a solver's per-step σ (one value for the batch) is either guided or not.
+    """
+    if not math.isfinite(weight):
+        raise ValueError(f"guidance weight must be finite, got {weight}")
+    if not 0.0 <= sigma_lo <= sigma_hi:
+        raise ValueError(f"guidance interval must satisfy 0 <= sigma_lo <= sigma_hi, got [{sigma_lo}, {sigma_hi}]")
+    D_model, D_guide = float64_denoiser(model), float64_denoiser(guide)
+    everywhere = sigma_lo == 0.0 and sigma_hi == math.inf
+
+    def D(x: Tensor, sigma: Tensor) -> Tensor:
+        m = D_model(x, sigma)
+        if weight == 1.0 or not (everywhere or sigma_lo <= float(sigma.max()) <= sigma_hi):
+            return m
+        g = D_guide(x, sigma)
+        return g + weight * (m - g)
 
     return D
 
@@ -191,4 +224,4 @@ def invert(
     return invert_heun(denoiser, x0, t_steps, disable=not progress) / t_steps[-1]
 
 
-__all__ = ["Denoiser", "sigmas", "get_sigmas_karras", "float64_denoiser", "sample_heun", "invert_heun", "sample", "invert"]
+__all__ = ["Denoiser", "autoguided", "sigmas", "get_sigmas_karras", "float64_denoiser", "sample_heun", "invert_heun", "sample", "invert"]

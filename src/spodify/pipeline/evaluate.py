@@ -64,6 +64,9 @@ class EvaluateConfig:
     baselines: with run_dir, also score the oracle (training shapes decoded through the same
     basis) and a Gaussian fitted to the training α on the same references (spodify.baselines);
     chamfer_threads: CPU threads of the Chamfer engine (None: all CPUs of this process);
+    guidance: with run_dir, the autoguidance weight to sample with (None: the run's guide.weight;
+    1: the main network alone), guidance_interval: [lo, hi], the σ range where it applies (None:
+    the run's guide.sigma_lo/hi); samples drawn at another weight or interval are drawn again;
     finished Chamfer matrices (and the tiles of an interrupted one) are kept under
     <cache_dir>/chamfer, keyed by the clouds' bytes, so a rerun or a resumed run reuses them.
     """
@@ -79,6 +82,8 @@ class EvaluateConfig:
     novelty_train: Optional[int] = None
     baselines: bool = True
     chamfer_threads: Optional[int] = None
+    guidance: Optional[float] = None
+    guidance_interval: Optional[list[float]] = None
     n_points: int = 2048
     normalization: str = "unit_cube"
     seed: int = 0
@@ -323,6 +328,7 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
 
     run_dir = Path(cfg.run_dir)
     generator, artifact = load_model(find_checkpoint(run_dir), cfg.device)
+    generator.set_guidance(getattr(cfg, "guidance", None), getattr(cfg, "guidance_interval", None))
     held_out = artifact.reference_ids  # never the unselected (projected) shapes: a model may train on those
     ref_ids = held_out[: cfg.max_references] if cfg.max_references else held_out
     if not ref_ids:
@@ -331,7 +337,8 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
     sample_dir = run_dir / "samples"
     gen_path = sample_dir / "generation.json"
     gen = json.loads(gen_path.read_text()) if gen_path.exists() else {}
-    if cfg.regenerate or gen.get("num_samples", 0) < n or "meshes" not in gen:
+    if cfg.regenerate or gen.get("num_samples", 0) < n or "meshes" not in gen or float(gen.get("guidance", 1.0)) != generator.guidance \
+            or tuple(float(v) for v in gen.get("guidance_interval", (0.0, "inf"))) != generator.guidance_interval:  # JSON keeps inf as "inf"
         gen = generate_samples(generator, artifact, sample_dir, num_samples=n, seed=cfg.seed, sampler=dict(generator.sampler), progress=cfg.progress)
     files = gen["meshes"][:n]
     samples = [trimesh.load(sample_dir / f, force="mesh", process=False) if f else None for f in files]
@@ -339,7 +346,7 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
     train_alpha, train_ids = artifact.training_rows(generator.d, include_projected=generator.trains_on_projected)
     n_train = len(train_ids) if cfg.novelty_train is None else int(cfg.novelty_train)
     train = _source_meshes(artifact.meta, train_ids[:n_train], "training shapes") if n_train > 0 else None
-    extra = {"run_dir": str(run_dir), "d": generator.d, "artifact": str(artifact.root), **efficiency_row(run_dir, artifact.meta, generator.d)}
+    extra = {"run_dir": str(run_dir), "d": generator.d, "guidance": generator.guidance, "guidance_interval": list(generator.guidance_interval), "artifact": str(artifact.root), **efficiency_row(run_dir, artifact.meta, generator.d)}
     out = Path(cfg.out_dir or run_dir / "eval")
     result = evaluate_sets(samples, refs, out, train, cfg, {"generator": "model", **extra})
     if cfg.baselines:

@@ -141,6 +141,8 @@ def generate_samples(
         "batch_size": int(batch_size),
         "seed": int(seed),
         "sampler": kw or dict(generator.sampler),
+        "guidance": generator.guidance,
+        "guidance_interval": list(generator.guidance_interval),
         "device": str(generator.device),
         "sampling_seconds": t_sample,
         "sampling_seconds_per_object": t_sample / max(1, num_samples),
@@ -301,6 +303,7 @@ def run_generate(cfg) -> Path:
         raise ValueError(f"mode must be sample, interpolate or reconstruct, got {mode!r}")
     ckpt = find_checkpoint(cfg.run_dir, cfg.get("ckpt", "last"))
     generator, artifact = load_model(ckpt, cfg.device, cfg.get("artifact_dir"))
+    generator.set_guidance(cfg.get("guidance"), cfg.get("guidance_interval"))
     run_dir = Path(cfg.run_dir) if cfg.run_dir else ckpt.parent.parent
     sampler = dict(cfg.sampler)
     if mode == "sample":

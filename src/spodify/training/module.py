@@ -18,6 +18,12 @@ same artifact (identical numbers, no communication); gradients are all-reduced, 
 data; the logged training sums are all-reduced once per logging interval, so
 TensorBoard (rank 0) shows the loss over all ranks' samples.
 
+With `guide.enabled` (autoguidance, Karras et al. 2024) the module trains a second, weaker
+network `guide` (and its EMA `guide_ema`) on the same batches with independent noise: its
+own AdamW at optim.lr (constant, no warm-up or decay, clipped at optim.grad_clip), stepped in
+`on_before_optimizer_step` so gradient accumulation holds for both; its state is saved in the
+checkpoint beside Lightning's optimizer. Sampling then uses D_guide + w (D − D_guide).
+
 The checkpoint's "spodify" entry holds what generation needs besides the weights:
 α_min, α_max, σ_data, d, m, the artifact's path and content hash, the full config.
 """
@@ -41,7 +47,7 @@ from torch import Tensor, nn
 from spodify.diffusion.denoiser import count_parameters
 from spodify.diffusion.edm import EDMPrecond
 from spodify.config import OptimConfig, as_dict
-from spodify.diffusion.generator import CHECKPOINT_KEY, Generator, check_artifact_hash, load_checkpoint
+from spodify.diffusion.generator import CHECKPOINT_KEY, Generator, build_network, check_artifact_hash, load_checkpoint
 from spodify.diffusion.loss import SpoDifyLoss
 from spodify.diffusion.normalize import AlphaNormalizer
 
@@ -87,8 +93,12 @@ class SumSlots:
         return 3 + 2 * self.bins
 
     @property
-    def size(self) -> int:
+    def guide_loss(self) -> int:  # Σ L of the autoguidance guide over samples (0 without one)
         return 4 + 2 * self.bins
+
+    @property
+    def size(self) -> int:
+        return 5 + 2 * self.bins
 
 
 VAL_SUMS = ("loss", "loss_alpha", "loss_basis", "count")  # the validation sums (float64, one vector: one reduce)
@@ -110,7 +120,8 @@ class _HotState:
     t_log: Optional[float] = None
     loss: Optional[SpoDifyLoss] = None
     params: Optional[list[Tensor]] = None
-    ema_params: Optional[list[Tensor]] = None
+    ema_params: Optional[list[Tensor]] = None  # the EMA copies (net_ema, then guide_ema) …
+    ema_sources: Optional[list[Tensor]] = None  # … and the trained tensors they follow (net, then guide)
 
 
 OPTIMIZER_EXTRAS = ("warmup_steps", "decay_steps", "grad_clip")  # optim keys the module applies itself (not the optimizer's arguments)
@@ -152,6 +163,13 @@ class SpoDifyModule(pl.LightningModule):
         self.net = EDMPrecond(net, sigma_data=1.0)
         self.optimizer_factory = optimizer
         self.net_ema = copy.deepcopy(self.net).requires_grad_(False) if c.ema.enabled else None
+        guide_cfg = c.get("guide") or {}
+        self.guide: Optional[EDMPrecond] = None
+        self.guide_ema: Optional[EDMPrecond] = None
+        self.guide_optimizer: Optional[torch.optim.Optimizer] = None
+        if guide_cfg.get("enabled"):
+            self.guide = EDMPrecond(build_network(guide_cfg["model"], self.d), sigma_data=1.0)
+            self.guide_ema = copy.deepcopy(self.guide).requires_grad_(False) if c.ema.enabled else None
         self.num_parameters = count_parameters(self.net)
         self.lam = float(c.loss["lambda"])
         self.basis_mode = str(c.loss.basis_mode)
@@ -184,7 +202,7 @@ class SpoDifyModule(pl.LightningModule):
         self.normalizer = normalizer
         self.alpha_min_t.copy_(torch.as_tensor(normalizer.alpha_min, dtype=torch.float32))
         self.scale_t.copy_(torch.as_tensor(normalizer.scale, dtype=torch.float32))
-        for net in (self.net, self.net_ema):
+        for net in (self.net, self.net_ema, self.guide, self.guide_ema):
             if net is not None:
                 net.sigma_data.fill_(float(sigma_data))
         self.info = dict(info, sigma_data=float(sigma_data), d=self.d)
@@ -202,6 +220,11 @@ class SpoDifyModule(pl.LightningModule):
     def denoiser(self) -> EDMPrecond:
         """The network to sample from: the EMA if there is one."""
         return self.net_ema if self.net_ema is not None else self.net
+
+    @property
+    def guide_denoiser(self) -> Optional[EDMPrecond]:
+        """Autoguidance's weaker network (its EMA if there is one); None without guide.enabled."""
+        return self.guide_ema if self.guide_ema is not None else self.guide
 
     def setup(self, stage: str) -> None:
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
@@ -247,8 +270,30 @@ class SpoDifyModule(pl.LightningModule):
             # checkpoint saved without this schedule still decays at the right steps
             step_of = (lambda _: int(self.trainer.global_step)) if self._trainer is not None else (lambda n: n)
             sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda n: lr_factor(step_of(n), max_steps, warm, decay))
+            self._make_guide_optimizer(factory, device_kwargs)
             return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+        self._make_guide_optimizer(factory, device_kwargs)
         return opt
+
+    def _make_guide_optimizer(self, factory: Callable[..., torch.optim.Optimizer], device_kwargs: dict) -> None:
+        """The guide's own optimizer (the same partial, constant lr), stepped by this module, not by Lightning."""
+        if self.guide is not None:
+            state = getattr(self, "_guide_optimizer_state", None)
+            self.guide_optimizer = factory(self.guide.parameters(), **device_kwargs)
+            if state is not None:  # resumed: the state on_load_checkpoint kept
+                self.guide_optimizer.load_state_dict(state)
+                self._guide_optimizer_state = None
+
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        """Step the guide with the main network's step (after accumulation), then clear its gradients."""
+        if self.guide_optimizer is None:
+            return
+        params = [p for p in self.guide.parameters() if p.grad is not None]
+        if params:
+            if self.hot.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, self.hot.grad_clip, foreach=True)
+            self.guide_optimizer.step()
+        self.guide_optimizer.zero_grad(set_to_none=True)
 
     def _fused_supported(self) -> bool:
         return self.device.type in ("cuda", "cpu", "mps", "xpu")
@@ -285,7 +330,11 @@ class SpoDifyModule(pl.LightningModule):
         y = batch[0] if isinstance(batch, (list, tuple)) else batch
         terms = self._loss_fn()(self.net, y, V=self.V)
         self._accumulate(terms)
-        return terms.loss.mean()
+        if self.guide is None:
+            return terms.loss.mean()
+        guide_terms = self._loss_fn()(self.guide, y, V=self.V)  # its own σ and noise draws
+        self.hot.acc[self.hot.slots.guide_loss] += guide_terms.loss.detach().sum()
+        return terms.loss.mean() + guide_terms.loss.mean()  # disjoint parameters: each network gets its own gradient
 
     @torch.no_grad()
     def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
@@ -307,8 +356,11 @@ class SpoDifyModule(pl.LightningModule):
         if hot.ema_warmup:
             beta = min(beta, (1 + t) / (10 + t))
         if hot.ema_params is None:
-            hot.ema_params, hot.params = list(self.net_ema.parameters()), list(self.net.parameters())
-        torch._foreach_lerp_(hot.ema_params, hot.params, 1.0 - beta)
+            hot.ema_params, hot.ema_sources = list(self.net_ema.parameters()), list(self.net.parameters())
+            if self.guide_ema is not None:
+                hot.ema_params += list(self.guide_ema.parameters())
+                hot.ema_sources += list(self.guide.parameters())
+        torch._foreach_lerp_(hot.ema_params, hot.ema_sources, 1.0 - beta)
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         info = checkpoint.get(CHECKPOINT_KEY)
@@ -320,7 +372,12 @@ class SpoDifyModule(pl.LightningModule):
         normalizer = AlphaNormalizer(np.asarray(info["alpha_min"], dtype=np.float64), np.asarray(info["alpha_max"], dtype=np.float64))
         keep = {k: v for k, v in info.items() if k not in ("alpha_min", "alpha_max", "config")}
         self.set_data_stats(normalizer, info["sigma_data"], keep)
-        self.hot.ema_params = self.hot.params = None
+        self.hot.ema_params = self.hot.ema_sources = self.hot.params = None
+        state = checkpoint.get("guide_optimizer")
+        if state is not None and self.guide_optimizer is not None:  # optimizers already built (restore after setup)
+            self.guide_optimizer.load_state_dict(state)
+        else:
+            self._guide_optimizer_state = state  # loaded by configure_optimizers
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         if self.normalizer is None:
@@ -333,6 +390,8 @@ class SpoDifyModule(pl.LightningModule):
             config=OmegaConf.to_container(self.cfg, resolve=True, enum_to_str=True),
             format_version=1,
         )
+        if self.guide_optimizer is not None:
+            checkpoint["guide_optimizer"] = self.guide_optimizer.state_dict()
 
     # --------------------------------------------------------------------- logging without per-step syncs
 
@@ -363,6 +422,8 @@ class SpoDifyModule(pl.LightningModule):
         for name, s, k in zip(self.sigma_bin_names(), sums[slots.loss_by_sigma], sums[slots.count_by_sigma]):
             if k > 0:
                 metrics[f"train_loss_by_sigma/{name}"] = s / k
+        if self.guide is not None:
+            metrics["train/guide_loss"] = sums[slots.guide_loss] / n
         grad_norm = sums[slots.grad_norm] / world  # the same on every rank (gradients are all-reduced)
         if grad_norm > 0:
             metrics["train/grad_norm"] = grad_norm / hot.acc_steps
@@ -466,7 +527,11 @@ class SpoDifyModule(pl.LightningModule):
     def generator(self) -> Generator:
         """The trained sampler (EMA network, normaliser, the run's sampler settings), no Lightning in it."""
         assert self.normalizer is not None, "no data statistics: load a checkpoint or fit first"
-        return Generator(self.denoiser, self.normalizer, self.cfg.sampler, self.info)
+        g = self.cfg.get("guide") or {}
+        weight = float(g.get("weight", 1.0)) if self.guide is not None else 1.0
+        interval = (float(g.get("sigma_lo", 0.0)), float(g.get("sigma_hi", float("inf"))))
+        return Generator(self.denoiser, self.normalizer, self.cfg.sampler, self.info, guide=self.guide_denoiser, guidance=weight,
+                         guidance_interval=interval)
 
     def sample_alpha(self, latents: Tensor, progress: bool = False, **sampler_kwargs: Any) -> np.ndarray:
         """Latents (B, d) standard normal → denormalised α (B, d) float64 numpy, with the EMA network."""

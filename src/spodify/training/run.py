@@ -34,6 +34,7 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
 from spodify.config import as_dict
+from spodify.diffusion.denoiser import count_parameters
 from spodify.diffusion.generator import last_checkpoint
 from spodify.io import atomic_write_json
 from spodify.training.callbacks import PreviewCallback
@@ -158,6 +159,9 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict[str, Any]:
     print(f"[train] run dir {run_dir}")
     print(f"[train] denoiser {cfg.model._target_.rsplit('.', 1)[-1]} width={cfg.model.width} depth={cfg.model.depth}: "
           f"{module.num_parameters:,} parameters; d={cfg.d}, λ={cfg.loss['lambda']}, basis_mode={cfg.loss.basis_mode}")
+    if module.guide is not None:
+        print(f"[train] autoguidance: guide width={cfg.guide.model.width} depth={cfg.guide.model.depth}: "
+              f"{count_parameters(module.guide):,} parameters, trained beside it; samples at weight {cfg.guide.weight}")
     t0 = time.perf_counter()
     trainer.fit(module, datamodule=dm, ckpt_path=ckpt, weights_only=True if ckpt else None)  # plain data only
     t_end = time.perf_counter()
@@ -200,6 +204,8 @@ def run_record(cfg: DictConfig, module: SpoDifyModule, trainer: pl.Trainer, timi
         "limiter": info.get("limiter", cfg.encoder.limiter),
         "num_parameters": int(module.num_parameters),
         "model": OmegaConf.to_container(cfg.model, resolve=True),
+        "guide": ({"weight": float(cfg.guide.weight), "num_parameters": count_parameters(module.guide),
+                   "model": OmegaConf.to_container(cfg.guide.model, resolve=True)} if module.guide is not None else None),
         "batch_size": int(cfg.batch_size),
         "global_step": int(trainer.global_step),
         "steps_this_run": steps,

@@ -1,0 +1,184 @@
+"""Autoguidance end to end: a guide trained beside the main network, checkpointed, resumed, sampled."""
+
+from __future__ import annotations
+
+import copy
+import json
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from spodify.diffusion.generator import Generator
+from spodify.diffusion.sampling import autoguided, sample
+from spodify.testing import make_synthetic_artifact
+from spodify.training.run import train
+from tests.test_training import tiny_cfg
+
+torch.set_num_threads(1)
+warnings.filterwarnings("ignore", message=".*(LeafSpec|smaller than the logging interval|weights_only).*")
+
+GUIDE = {"guide.enabled": True, "guide.weight": 2.0, "guide.model.width": 16, "guide.model.depth": 1, "guide.model.emb_dim": 8}
+
+
+@pytest.fixture(scope="module")
+def art(tmp_path_factory):
+    return make_synthetic_artifact(tmp_path_factory.mktemp("art") / "a", n_fit=48, n_heldout=8, coeff_shape=(8, 8, 8))
+
+
+@pytest.fixture(scope="module")
+def guided_run(art, tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("guided")
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 60, **GUIDE}), run_dir=run_dir)
+    return run_dir
+
+
+def _state(run_dir):
+    return torch.load(run_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)
+
+
+def test_the_guide_trains_and_is_saved(art, guided_run):
+    from spodify.training.module import SpoDifyModule
+
+    ckpt = _state(guided_run)
+    sd = ckpt["state_dict"]
+    fresh = SpoDifyModule.from_config(tiny_cfg(art.root, **GUIDE))
+    for name in ("guide.model.out.weight", "guide_ema.model.out.weight"):
+        assert name in sd, name
+    # trained: the guide moved from its initialisation, and its EMA from the raw weights
+    init = dict(fresh.state_dict())
+    moved = [k for k in sd if k.startswith("guide.") and k in init and not torch.equal(sd[k], init[k])]
+    assert len(moved) >= 2, moved
+    assert not torch.equal(sd["guide_ema.model.out.weight"], sd["guide.model.out.weight"])
+    assert ckpt["guide_optimizer"]["state"], "the guide's AdamW moments are in the checkpoint"
+    record = json.loads((guided_run / "run.json").read_text())["guide"]
+    assert record["weight"] == 2.0 and record["model"]["width"] == 16 and record["num_parameters"] > 0
+    n_guide = sum(v.numel() for k, v in sd.items() if k.startswith("guide.model."))
+    n_main = sum(v.numel() for k, v in sd.items() if k.startswith("net.model."))
+    assert n_guide < n_main / 4  # a weaker network
+
+
+def test_training_logs_the_guide_loss(guided_run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(guided_run / "tensorboard"))
+    ea.Reload()
+    assert "train/guide_loss" in ea.Tags()["scalars"]
+    assert all(np.isfinite(e.value) and e.value > 0 for e in ea.Scalars("train/guide_loss"))
+
+
+def test_the_generator_samples_with_the_runs_guidance(guided_run):
+    gen = Generator.from_checkpoint(guided_run / "checkpoints" / "last.ckpt", device="cpu")
+    assert gen.guide is not None and gen.guidance == 2.0
+    sd = _state(guided_run)["state_dict"]
+    torch.testing.assert_close(gen.guide.model.out.weight, sd["guide_ema.model.out.weight"])
+    z = torch.randn(4, gen.d, generator=torch.Generator().manual_seed(0))
+    expected = sample(autoguided(gen.net, gen.guide, 2.0), z, num_steps=8)
+    np.testing.assert_allclose(gen.sample_alpha(z, num_steps=8), gen.normalizer.denormalize(expected.numpy()))
+    # guidance=1 is the main network alone; other weights give other samples
+    alone = gen.normalizer.denormalize(sample(gen.net, z, num_steps=8).numpy())
+    np.testing.assert_array_equal(gen.sample_alpha(z, num_steps=8, guidance=1.0), alone)
+    assert not np.allclose(gen.sample_alpha(z, num_steps=8), alone)
+    # inversion uses the same denoiser as sampling, so the round trip closes at the run's weight too
+    a = gen.sample_alpha(z, num_steps=32)
+    back = gen.sample_alpha(gen.invert_alpha(a, num_steps=32).float(), num_steps=32)
+    assert np.abs(back - a).max() < 0.05 * np.abs(a).max()
+
+
+def test_the_guidance_interval_comes_from_the_run_and_can_be_overridden(guided_run):
+    gen = Generator.from_checkpoint(guided_run / "checkpoints" / "last.ckpt", device="cpu")
+    assert gen.guidance_interval == (0.0, float("inf"))  # the schema's default: everywhere
+    z = torch.randn(4, gen.d, generator=torch.Generator().manual_seed(0))
+    everywhere = gen.sample_alpha(z, num_steps=8)
+    gen.set_guidance(None, [0.0, 0.5])
+    assert gen.guidance == 2.0 and gen.guidance_interval == (0.0, 0.5)
+    expected = sample(autoguided(gen.net, gen.guide, 2.0, 0.0, 0.5), z, num_steps=8)
+    low = gen.sample_alpha(z, num_steps=8)
+    np.testing.assert_allclose(low, gen.normalizer.denormalize(expected.numpy()))
+    assert not np.allclose(low, everywhere)
+    with pytest.raises(ValueError, match="interval"):
+        gen.set_guidance(None, [1.0, 0.5])
+
+
+def test_guidance_without_a_guide_fails_clearly(art, tmp_path):
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 10}), run_dir=tmp_path)
+    gen = Generator.from_checkpoint(tmp_path / "checkpoints" / "last.ckpt", device="cpu")
+    assert gen.guide is None and gen.guidance == 1.0
+    with pytest.raises(ValueError, match="guide.enabled"):
+        gen.set_guidance(2.0)
+    gen.set_guidance(1.0)  # the main network alone is always allowed
+
+
+def test_resume_restores_the_guide_exactly(art, tmp_path):
+    """A resumed run starts from the saved guide: weights, EMA and AdamW moments, and goes on counting."""
+    import lightning.pytorch as pl
+
+    from spodify.training.run import build, resolve_ckpt_path
+
+    over = {"trainer.val_check_interval": 1000, **GUIDE}
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 40, **over}), run_dir=tmp_path)
+    saved = _state(tmp_path)
+    assert saved["guide_optimizer"]["state"][0]["step"].item() == 40
+
+    dm, module, trainer = build(tiny_cfg(art.root, **{"trainer.max_steps": 60, "ckpt_path": "last", **over}), tmp_path)
+    seen = {}
+
+    class FirstStep(pl.Callback):
+        def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+            if not seen:
+                seen["guide"] = {k: v.detach().clone() for k, v in pl_module.state_dict().items() if k.startswith(("guide.", "guide_ema."))}
+                seen["opt"] = copy.deepcopy(pl_module.guide_optimizer.state_dict())  # state_dict() holds the live tensors
+
+    trainer.callbacks.append(FirstStep())
+    trainer.fit(module, datamodule=dm, ckpt_path=resolve_ckpt_path("last", tmp_path))
+    for k, v in seen["guide"].items():
+        torch.testing.assert_close(v, saved["state_dict"][k], rtol=0, atol=0, msg=k)
+    for i, st in saved["guide_optimizer"]["state"].items():
+        torch.testing.assert_close(seen["opt"]["state"][i]["exp_avg"], st["exp_avg"], rtol=0, atol=0)
+    assert _state(tmp_path)["guide_optimizer"]["state"][0]["step"].item() == 60
+
+
+def test_the_guide_config_is_checked_at_start_up(art, tmp_path):
+    from spodify.config import ConfigError, validate_config
+
+    with pytest.raises(ConfigError, match="guide.weight"):
+        validate_config(tiny_cfg(art.root, **{"guide.weight": -1.0}), "train")
+    with pytest.raises(ConfigError, match="guide.model.width"):
+        validate_config(tiny_cfg(art.root, **{"guide.enabled": True, "guide.model.width": 0}), "train")
+    with pytest.raises(ConfigError, match="guide.sigma_lo"):
+        validate_config(tiny_cfg(art.root, **{"guide.sigma_lo": 2.0, "guide.sigma_hi": 1.0}), "train")
+
+
+def test_the_guide_steps_with_the_main_optimizer_under_accumulation(art, tmp_path):
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 10, "trainer.accumulate_grad_batches": 2, "trainer.val_check_interval": 1000,
+                                **GUIDE}), run_dir=tmp_path)
+    ckpt = _state(tmp_path)
+    assert ckpt["global_step"] == 10 and ckpt["guide_optimizer"]["state"][0]["step"].item() == 10
+
+
+def test_generate_py_takes_a_guidance_override(guided_run, tmp_path, monkeypatch):
+    """generate.py guidance=w samples at w (null: the run's), recorded in generation.json. (The
+    synthetic artifact has no encoder to decode with: the meshes are left out, the α kept.)"""
+    from omegaconf import OmegaConf
+
+    import spodify.pipeline.generate as G
+    from spodify.config import GenerateConfig
+    from spodify.pipeline.generate import run_generate
+
+    def keep_alpha(alpha, artifact, out_dir, result, *args, **kwargs):
+        np.save(out_dir / "alpha.npy", alpha)
+        (out_dir / "generation.json").write_text(json.dumps(result))
+        return result
+
+    monkeypatch.setattr(G, "write_samples", keep_alpha)
+
+    cfg = OmegaConf.structured(GenerateConfig)
+    cfg.merge_with({"run_dir": str(guided_run), "num_samples": 2, "gallery_max": 0, "progress": False, "device": "cpu",
+                    "sampler": {"num_steps": 4}})
+    for w, sub in ((None, "run"), (1.0, "off"), (3.0, "strong")):
+        cfg.guidance, cfg.out_dir = w, str(tmp_path / sub)
+        out = run_generate(cfg)
+        assert json.loads((out / "generation.json").read_text())["guidance"] == (2.0 if w is None else w)
+    a, b = (np.load(tmp_path / s / "alpha.npy") for s in ("off", "strong"))
+    assert not np.allclose(a, b)
