@@ -14,7 +14,8 @@ echo "== 1/4 prepare + reconstruct: $N procedural chairs at 64³ → basis; 24 f
 $PY generate.py mode=reconstruct $COMMON d=$D max_shapes=24 out_dir=$OUT/reconstruct
 
 echo "== 2/4 train: EDM on d=$D spectral features, $STEPS steps"
-$PY train.py $COMMON d=$D trainer.max_steps=$STEPS model=mlp_small train_rows=fit num_threads=1 hydra.run.dir=$OUT/train
+# guide.enabled=false: the demo's denoiser is already mlp_small, the size of the default guide (a guide must be weaker)
+$PY train.py $COMMON d=$D trainer.max_steps=$STEPS model=mlp_small guide.enabled=false train_rows=fit num_threads=1 hydra.run.dir=$OUT/train
 
 echo "== 3/4 generate: 16 new chairs + gallery.png"
 $PY generate.py run_dir=$OUT/train num_samples=16

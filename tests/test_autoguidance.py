@@ -74,7 +74,7 @@ def test_the_generator_samples_with_the_runs_guidance(guided_run):
     sd = _state(guided_run)["state_dict"]
     torch.testing.assert_close(gen.guide.model.out.weight, sd["guide_ema.model.out.weight"])
     z = torch.randn(4, gen.d, generator=torch.Generator().manual_seed(0))
-    expected = sample(autoguided(gen.net, gen.guide, 2.0), z, num_steps=8)
+    expected = sample(autoguided(gen.net, gen.guide, 2.0, 0.0, 1.0), z, num_steps=8)
     np.testing.assert_allclose(gen.sample_alpha(z, num_steps=8), gen.normalizer.denormalize(expected.numpy()))
     # guidance=1 is the main network alone; other weights give other samples
     alone = gen.normalizer.denormalize(sample(gen.net, z, num_steps=8).numpy())
@@ -88,21 +88,21 @@ def test_the_generator_samples_with_the_runs_guidance(guided_run):
 
 def test_the_guidance_interval_comes_from_the_run_and_can_be_overridden(guided_run):
     gen = Generator.from_checkpoint(guided_run / "checkpoints" / "last.ckpt", device="cpu")
-    assert gen.guidance_interval == (0.0, float("inf"))  # the schema's default: everywhere
+    assert gen.guidance_interval == (0.0, 1.0)  # the schema's default (GuideConfig): σ ≤ 1
     z = torch.randn(4, gen.d, generator=torch.Generator().manual_seed(0))
-    everywhere = gen.sample_alpha(z, num_steps=8)
+    default = gen.sample_alpha(z, num_steps=8)
     gen.set_guidance(None, [0.0, 0.5])
     assert gen.guidance == 2.0 and gen.guidance_interval == (0.0, 0.5)
     expected = sample(autoguided(gen.net, gen.guide, 2.0, 0.0, 0.5), z, num_steps=8)
     low = gen.sample_alpha(z, num_steps=8)
     np.testing.assert_allclose(low, gen.normalizer.denormalize(expected.numpy()))
-    assert not np.allclose(low, everywhere)
+    assert not np.allclose(low, default)
     with pytest.raises(ValueError, match="interval"):
         gen.set_guidance(None, [1.0, 0.5])
 
 
 def test_guidance_without_a_guide_fails_clearly(art, tmp_path):
-    train(tiny_cfg(art.root, **{"trainer.max_steps": 10}), run_dir=tmp_path)
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 10, "guide.enabled": False}), run_dir=tmp_path)
     gen = Generator.from_checkpoint(tmp_path / "checkpoints" / "last.ckpt", device="cpu")
     assert gen.guide is None and gen.guidance == 1.0
     with pytest.raises(ValueError, match="guide.enabled"):
@@ -146,6 +146,8 @@ def test_the_guide_config_is_checked_at_start_up(art, tmp_path):
         validate_config(tiny_cfg(art.root, **{"guide.weight": -1.0}), "train")
     with pytest.raises(ConfigError, match="guide.model.width"):
         validate_config(tiny_cfg(art.root, **{"guide.enabled": True, "guide.model.width": 0}), "train")
+    with pytest.raises(ConfigError, match="weaker guide"):  # e.g. model=mlp_small with the default guide
+        validate_config(tiny_cfg(art.root, **{"guide.enabled": True, "guide.model.width": 64, "guide.model.depth": 2}), "train")
     with pytest.raises(ConfigError, match="guide.sigma_lo"):
         validate_config(tiny_cfg(art.root, **{"guide.sigma_lo": 2.0, "guide.sigma_hi": 1.0}), "train")
 

@@ -41,7 +41,7 @@ def test_device_batches_shard_one_permutation_across_ranks():
 
 def _train(art: Path, run_dir: Path, *extra: str) -> dict:
     cmd = [sys.executable, str(ROOT / "train.py"), f"artifact_dir={art}", "d=12", "model=mlp_small", "model.width=64",
-           "model.emb_dim=32", "optim.lr=2e-3", f"trainer.max_steps={STEPS}", "trainer.val_check_interval=200",
+           "model.emb_dim=32", "guide.model.width=16", "guide.model.emb_dim=8", "optim.lr=2e-3", f"trainer.max_steps={STEPS}", "trainer.val_check_interval=200",
            "trainer.accelerator=cpu", "trainer.enable_progress_bar=false", f"monitor.log_every_n_steps={LOG_EVERY}",
            "monitor.preview_every_n_steps=0", "num_threads=1", f"hydra.run.dir={run_dir}", *extra]
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")

@@ -111,7 +111,7 @@ def test_reconstruct_unseen_inputs_rerun_on_the_same_cache(world, tmp_path):
 def sweep(world):
     """train.py -m d=2,4: a two-run sweep on the folder's artifact (built by the reconstruct test or here)."""
     sweep = world["base"] / "multirun"
-    p = run("train.py", "-m", "d=2,4", "model=mlp_small", "batch_size=4", "trainer.max_steps=30", "trainer.val_check_interval=15",
+    p = run("train.py", "-m", "d=2,4", "model=mlp_small", "guide.enabled=false", "batch_size=4", "trainer.max_steps=30", "trainer.val_check_interval=15",
             "trainer.enable_progress_bar=false", "monitor.preview_every_n_steps=0", "num_threads=1", "trainer.accelerator=cpu",
             *world["data"], *ENC, f"hydra.sweep.dir={sweep}", "hydra.sweep.subdir=d${d}")
     assert "sheet.obj" in p.stdout and "garbage.stl" in p.stdout  # training reports the left-out shapes too

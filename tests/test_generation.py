@@ -30,6 +30,7 @@ def run(tmp_path_factory):
     cfg = OmegaConf.structured(TrainConfig)
     cfg.artifact_dir, cfg.d, cfg.batch_size = str(art.root), 8, 16
     cfg.model = OmegaConf.merge(cfg.model, {"width": 64, "depth": 2, "emb_dim": 32})
+    cfg.guide.enabled = False
     cfg.monitor.log_every_n_steps = 10
     cfg.monitor.preview_every_n_steps = 120  # one preview, at the end: exercises decode → render → TensorBoard
     cfg.monitor.num_preview_samples = 4
@@ -185,7 +186,7 @@ def test_entry_scripts_compose_and_run(run, tmp_path):
     art = run["art"]
     train_dir = tmp_path / "cli_run"
     p = subprocess.run(
-        env_py + ["train.py", f"artifact_dir={art.root}", "d=8", "model=mlp_small", "batch_size=16",
+        env_py + ["train.py", f"artifact_dir={art.root}", "d=8", "model=mlp_small", "guide.model.width=32", "batch_size=16",
                   "trainer.max_steps=20", "trainer.enable_progress_bar=false", "monitor.preview_every_n_steps=0",
                   "num_threads=1", f"hydra.run.dir={train_dir}"],
         cwd=ROOT, capture_output=True, text=True, timeout=300,

@@ -46,7 +46,7 @@ def test_slurm_preset_composes_with_ddp():
 def test_joblib_multirun_fans_out(tmp_path):
     art = make_synthetic_artifact(tmp_path / "art", n_fit=32, n_heldout=4, coeff_shape=(4, 4, 4)).root
     sweep = tmp_path / "sweep"
-    cmd = [sys.executable, str(ROOT / "train.py"), "-m", "d=4,8", f"artifact_dir={art}", "model=mlp_small",
+    cmd = [sys.executable, str(ROOT / "train.py"), "-m", "d=4,8", f"artifact_dir={art}", "model=mlp_small", "guide.enabled=false",
            "trainer.max_steps=20", "trainer.val_check_interval=10", "trainer.accelerator=cpu",
            "trainer.enable_progress_bar=false", "monitor.log_every_n_steps=10", "monitor.preview_every_n_steps=0",
            "num_threads=1", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"]

@@ -186,13 +186,16 @@ def test_training_sums_sit_in_their_named_slots():
                       loss=torch.tensor([1.0, 2.0, 4.0]))
     m._accumulate(terms)
     m.hot.acc[slots.grad_norm] += 5.0
+    assert m.guide is not None  # the default trains a guide: its loss has a slot of its own
+    m.hot.acc[slots.guide_loss] += 1.5
     acc = m.hot.acc
     assert acc[slots.LOSS] == 7.0 and acc[slots.LOSS_ALPHA] == 6.0 and acc[slots.LOSS_BASIS] == 2.0
     assert acc[slots.loss_by_sigma].tolist() == [1.0, 0.0, 6.0] and acc[slots.count_by_sigma].tolist() == [1.0, 0.0, 2.0]
     metrics = m._interval_metrics(acc.tolist(), world=1)
     low, _, high = m.sigma_bin_names()
     assert metrics == {"train/loss": pytest.approx(7 / 3), "train/loss_alpha": 2.0, "train/loss_basis": pytest.approx(2 / 3),
-                       f"train_loss_by_sigma/{low}": 1.0, f"train_loss_by_sigma/{high}": 3.0, "train/grad_norm": 5.0}
+                       f"train_loss_by_sigma/{low}": 1.0, f"train_loss_by_sigma/{high}": 3.0, "train/grad_norm": 5.0,
+                       "train/guide_loss": pytest.approx(0.5)}
     assert m._interval_metrics(acc.tolist(), world=2)["train/loss"] == pytest.approx(7 / 6)  # sums over 2 ranks' samples
 
 

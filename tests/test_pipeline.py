@@ -77,6 +77,7 @@ def test_train_then_evaluate_a_run(real, monkeypatch):
     cfg = OmegaConf.structured(TrainConfig)
     cfg.artifact_dir, cfg.d, cfg.batch_size = str(art.root), 8, 8
     cfg.model = OmegaConf.merge(cfg.model, {"width": 64, "depth": 2, "emb_dim": 32})
+    cfg.guide.enabled = False
     cfg.monitor.preview_every_n_steps = 0
     cfg.trainer.merge_with({"max_steps": 40, "val_check_interval": 20, "accelerator": "cpu", "enable_progress_bar": False})
     run_dir = base / "run"

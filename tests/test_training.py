@@ -27,6 +27,7 @@ def tiny_cfg(artifact_dir: Path, **over) -> OmegaConf:
     cfg.d = 12
     cfg.batch_size = 16
     cfg.model = OmegaConf.merge(cfg.model, {"width": 64, "depth": 2, "emb_dim": 32})
+    cfg.guide.enabled = False  # tests/test_autoguidance.py trains with a guide
     cfg.optim.lr = 2e-3
     cfg.monitor.log_every_n_steps = 10
     cfg.monitor.preview_every_n_steps = 0

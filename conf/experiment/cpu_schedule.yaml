@@ -6,8 +6,12 @@
 # is shared), no preview renders. Measured on our 2-core VM at light load, d = 512, one thread:
 # mlp_small 157-170 it/s, the default mlp (4.07M parameters) 36.6 it/s; at equal wall time
 # (7000 vs 1500 steps, ~45 s) mlp_small reached a lower validation loss (0.747 vs 0.759).
+# No guide: the small denoiser is the default guide's size (a guide must be weaker), and the
+# ablation tables were measured without autoguidance.
 defaults:
   - override /model: mlp_small
+guide:
+  enabled: false
 num_threads: 1
 encoder:
   workers: 1

@@ -138,14 +138,16 @@ class GuideConfig:
     weight: the guidance weight w generation uses (1: the main network alone, the guide unused);
       generate.py / evaluate.py `guidance=` overrides it;
     sigma_lo, sigma_hi: the noise levels σ (in α̂ units) where guidance applies, the main network
-      alone outside (Kynkäänniemi et al. 2024); default everywhere;
+      alone outside (Kynkäänniemi et al. 2024);
+    the defaults (on, w = 3 for σ ≤ 1) are measured in docs/generator.md ("Autoguidance"): on the
+    embedded chairs they raise single-component samples from 19.5 % to 39 % and 1-NNA from 71 % to 62 %.
     model: the guide's network by `_target_` (default: model=mlp_small's sizes, 0.24M parameters).
     """
 
-    enabled: bool = False
-    weight: float = 2.0
+    enabled: bool = True
+    weight: float = 3.0
     sigma_lo: float = 0.0
-    sigma_hi: float = float("inf")
+    sigma_hi: float = 1.0
     model: ModelConfig = field(default_factory=_guide_network)
 
 
@@ -515,6 +517,11 @@ def _check_train(c: _Checks) -> None:
         c.number("guide.model.depth", 1, integer=True)
         c.number("guide.model.emb_dim", 1, integer=True)
         c.dotted_name("guide.model._target_")
+        gw, gd = cfg_value(c.cfg, "guide.model.width"), cfg_value(c.cfg, "guide.model.depth")
+        mw, md = cfg_value(c.cfg, "model.width"), cfg_value(c.cfg, "model.depth")
+        if all(isinstance(v, int) and v >= 1 for v in (gw, gd, mw, md)) and gw >= mw and gd >= md:
+            c.problems.append(f"guide.model (width {gw}, depth {gd}) is not smaller than model (width {mw}, depth {md}): "
+                              f"autoguidance needs a weaker guide; set guide.model.width lower or guide.enabled=false")
     c.number("loss.lambda", 0.0, 1.0)
     c.choice("loss.basis_mode", BASIS_MODES)
     c.number("loss.P_std", 0.0, lo_open=True)

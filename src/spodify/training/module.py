@@ -472,14 +472,15 @@ class SpoDifyModule(pl.LightningModule):
 
     @torch.no_grad()
     def check_replicas_in_sync(self) -> bool:
-        """Collective: True if `net` and `net_ema` are bitwise the same on every rank.
+        """Collective: True if `net`, `net_ema` (and the guide's pair) are bitwise the same on every rank.
 
         Compares per-tensor float64 sums and position-weighted sums (a cheap fingerprint)
         gathered from all ranks; warns naming the first tensor that differs.
         """
         named = [(f"net.{k}", p) for k, p in self.net.named_parameters()]
-        if self.net_ema is not None:
-            named += [(f"net_ema.{k}", p) for k, p in self.net_ema.named_parameters()]
+        for prefix, extra in (("net_ema", self.net_ema), ("guide", self.guide), ("guide_ema", self.guide_ema)):
+            if extra is not None:
+                named += [(f"{prefix}.{k}", p) for k, p in extra.named_parameters()]
         fp = torch.stack([torch.stack([p.double().sum(), (p.double().flatten() * torch.arange(1, p.numel() + 1,
                           device=p.device, dtype=torch.float64).remainder(97)).sum()]) for _, p in named])
         gathered = self.all_gather(fp)  # (world, tensors, 2)
