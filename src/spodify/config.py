@@ -139,9 +139,11 @@ class GuideConfig:
       generate.py / evaluate.py `guidance=` overrides it;
     sigma_lo, sigma_hi: the noise levels σ (in α̂ units) where guidance applies, the main network
       alone outside (Kynkäänniemi et al. 2024);
-    the defaults (on, w = 3 for σ ≤ 1) are measured in docs/generator.md ("Autoguidance"): on the
-    embedded chairs they raise single-component samples from 19.5 % to 39 % and 1-NNA from 71 % to 62 %.
     model: the guide's network by `_target_` (default: model=mlp_small's sizes, 0.24M parameters).
+
+    The defaults (on, w = 3 for σ ≤ 1) are measured in docs/generator.md ("Session 6"): on the
+    embedded chairs, one run, they raise single-component samples from 19.5 % to 39 % and lower
+    1-NNA from 71 % to 62 % against the same network unguided.
     """
 
     enabled: bool = True

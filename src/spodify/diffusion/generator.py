@@ -30,7 +30,7 @@ from spodify.config import SamplerConfig
 from spodify.device import resolve_device
 from spodify.diffusion.edm import EDMPrecond
 from spodify.diffusion.normalize import AlphaNormalizer
-from spodify.diffusion.sampling import autoguided, invert, sample
+from spodify.diffusion.sampling import autoguided, check_guidance_interval, invert, sample
 
 CHECKPOINT_KEY = "spodify"
 SAMPLER_KEYS = tuple(f.name for f in fields(SamplerConfig))  # num_steps, sigma_min, …, S_noise
@@ -135,9 +135,7 @@ class Generator:
         """Use autoguidance weight `weight` (None: keep the run's; 1: the main network alone) and the σ
         interval [lo, hi] where it applies (None: keep the run's) from now on."""
         if interval is not None:
-            lo, hi = (float(v) for v in interval)
-            autoguided(self.net, self.net, 1.0, lo, hi)  # checks the interval
-            self.guidance_interval = (lo, hi)
+            self.guidance_interval = check_guidance_interval(*interval)
         if weight is not None:
             self.denoiser(weight)  # raises if there is no guide to guide with
             self.guidance = float(weight)

@@ -82,6 +82,14 @@ def float64_denoiser(model: Denoiser) -> Callable[[Tensor, Tensor], Tensor]:
     return D
 
 
+def check_guidance_interval(sigma_lo: float, sigma_hi: float) -> tuple[float, float]:
+    """(lo, hi) as floats, or ValueError unless 0 <= lo <= hi (hi may be inf)."""
+    lo, hi = float(sigma_lo), float(sigma_hi)
+    if not 0.0 <= lo <= hi:
+        raise ValueError(f"guidance interval must satisfy 0 <= sigma_lo <= sigma_hi, got [{lo}, {hi}]")
+    return lo, hi
+
+
 def autoguided(model: Denoiser, guide: Denoiser, weight: float, sigma_lo: float = 0.0,
                sigma_hi: float = math.inf) -> Callable[[Tensor, Tensor], Tensor]:
     """D_w = D_guide + w (D_model − D_guide) for σ in [sigma_lo, sigma_hi], D_model elsewhere:
@@ -94,8 +102,7 @@ def autoguided(model: Denoiser, guide: Denoiser, weight: float, sigma_lo: float 
     """
     if not math.isfinite(weight):
         raise ValueError(f"guidance weight must be finite, got {weight}")
-    if not 0.0 <= sigma_lo <= sigma_hi:
-        raise ValueError(f"guidance interval must satisfy 0 <= sigma_lo <= sigma_hi, got [{sigma_lo}, {sigma_hi}]")
+    sigma_lo, sigma_hi = check_guidance_interval(sigma_lo, sigma_hi)
     D_model, D_guide = float64_denoiser(model), float64_denoiser(guide)
     everywhere = sigma_lo == 0.0 and sigma_hi == math.inf
 
@@ -224,4 +231,4 @@ def invert(
     return invert_heun(denoiser, x0, t_steps, disable=not progress) / t_steps[-1]
 
 
-__all__ = ["Denoiser", "autoguided", "sigmas", "get_sigmas_karras", "float64_denoiser", "sample_heun", "invert_heun", "sample", "invert"]
+__all__ = ["Denoiser", "autoguided", "check_guidance_interval", "sigmas", "get_sigmas_karras", "float64_denoiser", "sample_heun", "invert_heun", "sample", "invert"]
