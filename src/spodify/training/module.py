@@ -167,6 +167,7 @@ class SpoDifyModule(pl.LightningModule):
         self.guide: Optional[EDMPrecond] = None
         self.guide_ema: Optional[EDMPrecond] = None
         self.guide_optimizer: Optional[torch.optim.Optimizer] = None
+        self._guide_optimizer_state: Optional[dict] = None  # from a checkpoint, until the optimizer exists
         if guide_cfg.get("enabled"):
             self.guide = EDMPrecond(build_network(guide_cfg["model"], self.d), sigma_data=1.0)
             self.guide_ema = copy.deepcopy(self.guide).requires_grad_(False) if c.ema.enabled else None
@@ -261,6 +262,7 @@ class SpoDifyModule(pl.LightningModule):
         if "fused" in getattr(factory, "keywords", {}):  # optim.fused, where this device has the fused kernel
             device_kwargs["fused"] = (bool(o.fused) and self._fused_supported()) or None
         opt = factory(self.net.parameters(), **device_kwargs)
+        self._make_guide_optimizer(factory, device_kwargs)
         warm, decay = int(o.warmup_steps or 0), int(getattr(o, "decay_steps", 0) or 0)
         if warm > 0 or decay > 0:
             max_steps = int(self.trainer.max_steps) if self._trainer is not None else 0
@@ -270,18 +272,15 @@ class SpoDifyModule(pl.LightningModule):
             # checkpoint saved without this schedule still decays at the right steps
             step_of = (lambda _: int(self.trainer.global_step)) if self._trainer is not None else (lambda n: n)
             sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda n: lr_factor(step_of(n), max_steps, warm, decay))
-            self._make_guide_optimizer(factory, device_kwargs)
             return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
-        self._make_guide_optimizer(factory, device_kwargs)
         return opt
 
     def _make_guide_optimizer(self, factory: Callable[..., torch.optim.Optimizer], device_kwargs: dict) -> None:
         """The guide's own optimizer (the same partial, constant lr), stepped by this module, not by Lightning."""
         if self.guide is not None:
-            state = getattr(self, "_guide_optimizer_state", None)
             self.guide_optimizer = factory(self.guide.parameters(), **device_kwargs)
-            if state is not None:  # resumed: the state on_load_checkpoint kept
-                self.guide_optimizer.load_state_dict(state)
+            if self._guide_optimizer_state is not None:  # resumed: the state on_load_checkpoint kept
+                self.guide_optimizer.load_state_dict(self._guide_optimizer_state)
                 self._guide_optimizer_state = None
 
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
