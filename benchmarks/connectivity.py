@@ -15,14 +15,17 @@ do not see: shapes that decode in one piece. Three tables, each optional:
 * ``--guidance W … [--guide CKPT]``: autoguidance (Karras et al. 2024): the run's network guided
   by a weaker one — the run's own guide (trained with guide.enabled=true), or the main EMA
   network of another checkpoint on the same artifact (a smaller run, an earlier snapshot) —
-  D = D_guide + w (D_run − D_guide), at each weight w (1 = the run alone).
+  D = D_guide + w (D_run − D_guide), at each weight w (1 = the run alone), at every σ or only
+  inside ``--guidance-interval LO HI`` (the run's own setting is guide.sigma_lo/hi; this table
+  uses the flag, default every σ, so a table means the same on any run).
 * ``--ceilings``: the same share for rows that are not generated — the basis's fit rows,
   projected training rows, held-out chairs projected onto the basis, and the oracle with
   Gaussian noise of a given size per feature in α̂.
 
     python benchmarks/connectivity.py outputs/train/<run> --sampler --truncate 512 256 192 --ceilings
     python benchmarks/connectivity.py <run> --renoise 0.02 0.1 0.3 1 3 80 --samples 100
-    python benchmarks/connectivity.py <run> --guidance 1 1.5 2 3          # the run's own guide
+    python benchmarks/connectivity.py <run> --guidance 1 1.5 2 3          # the run's own guide, every σ
+    python benchmarks/connectivity.py <run> --guidance 3 5 --guidance-interval 0 1
     python benchmarks/connectivity.py <run> --guide <run>/checkpoints/<early>.ckpt --guidance 2
     python benchmarks/connectivity.py <run> --sampler-settings '{"num_steps": 32}' '{"S_churn": 40, "S_min": 0.05, "S_max": 50, "S_noise": 1.003}'
 """
@@ -87,6 +90,8 @@ def main() -> None:
     ap.add_argument("--renoise", nargs="*", type=float, default=[], help="σ levels for the held-out SDEdit test")
     ap.add_argument("--guide", default=None, help="a checkpoint (or run directory) of a weaker model on the same artifact")
     ap.add_argument("--guidance", nargs="*", type=float, default=[], help="autoguidance weights w (1 = no guidance)")
+    ap.add_argument("--guidance-interval", nargs=2, type=float, default=[0.0, float("inf")], metavar=("LO", "HI"),
+                    help="guide only for σ in [LO, HI] (default: every σ)")
     ap.add_argument("--ceilings", action="store_true")
     ap.add_argument("--noise", nargs="*", type=float, default=[0.02, 0.05, 0.1, 0.2], help="per-feature noise in α̂ for --ceilings")
     args = ap.parse_args()
@@ -129,12 +134,13 @@ def main() -> None:
             if other.info.get("artifact_hash") != gen.info.get("artifact_hash"):
                 ap.error(f"{args.guide} was trained on another artifact than {args.run_dir}")
             guide_net, name = other.net, f"{args.guide} (its main EMA network)"
-        print(f"guide: {name}, {sum(p.numel() for p in guide_net.parameters())} parameters")
+        lo, hi = args.guidance_interval
+        print(f"guide: {name}, {sum(p.numel() for p in guide_net.parameters())} parameters; σ in [{lo}, {hi}]")
         rows = []
         for w in args.guidance:
             t0 = time.perf_counter()
             with torch.no_grad():
-                x = sample(autoguided(gen.net.eval(), guide_net.eval(), w), latents, **gen.sampler)
+                x = sample(autoguided(gen.net.eval(), guide_net.eval(), w, lo, hi), latents, **gen.sampler)
             a = gen.normalizer.denormalize(x.cpu().numpy())
             q = score(dec, a)
             rows.append([w, q["single %"], q["components"], q["floaters %"], std_ratio(a, train), f"{time.perf_counter() - t0:.0f}"])
