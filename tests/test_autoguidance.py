@@ -43,13 +43,19 @@ def test_the_guide_trains_and_is_saved(art, guided_run):
 
     ckpt = _state(guided_run)
     sd = ckpt["state_dict"]
-    fresh = SpoDifyModule.from_config(tiny_cfg(art.root, **GUIDE))
+    cfg = tiny_cfg(art.root, **GUIDE)
+
+    def initial_state() -> dict:  # the run's initialisation: train() seeds with cfg.seed before building
+        torch.manual_seed(int(cfg.seed))
+        return {k: v.detach().clone() for k, v in SpoDifyModule.from_config(cfg).named_parameters()}  # trainable only
+
+    init = initial_state()
+    assert all(torch.equal(v, initial_state()[k]) for k, v in init.items())  # the init is reproducible
     for name in ("guide.model.out.weight", "guide_ema.model.out.weight"):
         assert name in sd, name
-    # trained: the guide moved from its initialisation, and its EMA from the raw weights
-    init = dict(fresh.state_dict())
-    moved = [k for k in sd if k.startswith("guide.") and k in init and not torch.equal(sd[k], init[k])]
-    assert len(moved) >= 2, moved
+    # trained: every guide tensor moved from its initialisation, and its EMA from the raw weights
+    guide_keys = [k for k in init if k.startswith("guide.model.")]
+    assert guide_keys and all(not torch.equal(sd[k], init[k]) for k in guide_keys), guide_keys
     assert not torch.equal(sd["guide_ema.model.out.weight"], sd["guide.model.out.weight"])
     assert ckpt["guide_optimizer"]["state"], "the guide's AdamW moments are in the checkpoint"
     record = json.loads((guided_run / "run.json").read_text())["guide"]
