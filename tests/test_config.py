@@ -159,6 +159,7 @@ BAD_TRAIN = [
     (["loss.lambda=1.5"], "loss.lambda=1.5 is outside the allowed range [0.0, 1.0]"),
     (["loss.basis_mode=exact"], "loss.basis_mode='exact' is not one of: closed_form, materialize"),
     (["ema.decay=1.0"], "ema.decay=1.0 is outside the allowed range [0.0, 1.0)"),
+    (["ema.gamma=-1"], "ema.gamma=-1.0 is outside the allowed range [0.0, inf]"),
     (["optim.lr=0"], "optim.lr=0.0 is outside"),
     (["sampler.num_steps=0"], "sampler.num_steps=0 is outside the allowed range [1, inf]"),
     (["sampler.sigma_min=0"], "sampler.sigma_min=0.0 is outside"),

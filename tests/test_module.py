@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from omegaconf import OmegaConf
@@ -38,7 +39,7 @@ def _fill(net: torch.nn.Module, value: float) -> None:
     ],
 )
 def test_ema_update_is_beta_old_plus_one_minus_beta_new(decay, every, warmup, expected):
-    m = _module(**{"ema.decay": decay, "ema.update_every": every, "ema.warmup": warmup})
+    m = _module(**{"ema.gamma": None, "ema.decay": decay, "ema.update_every": every, "ema.warmup": warmup})
     _fill(m.net, 1.0)
     _fill(m.net_ema, 0.0)
     m._update_ema()
@@ -48,6 +49,39 @@ def test_ema_update_is_beta_old_plus_one_minus_beta_new(decay, every, warmup, ex
     m._update_ema()  # a second update at the same t moves the EMA again toward θ
     first = next(m.net_ema.parameters()).flatten()[0].item()
     assert first == pytest.approx(1 - (1 - expected) ** 2, rel=1e-6)
+
+
+@pytest.mark.parametrize("gamma, k", [(0.0, 1), (2.0, 1), (2.0, 3), (6.94, 2)])
+def test_power_ema_is_the_iterates_weighted_by_step_to_the_gamma(gamma, k):
+    """The recursion θ_ema ← β θ_ema + (1 − β) θ_t with ema_beta's power profile equals the closed
+    form Σ_τ (τ^(γ+1) − (τ−k)^(γ+1)) / T^(γ+1) θ_τ over the update steps τ = k, 2k, …, T; at γ = 0,
+    k = 1 that is the plain mean of all iterates."""
+    from spodify.training.module import ema_beta
+
+    rng = np.random.default_rng(0)
+    steps = np.arange(k, 301, k)
+    theta = rng.normal(size=(steps.size, 5))
+    ema = np.zeros(5)
+    for t, th in zip(steps, theta):
+        beta = ema_beta(int(t), k, gamma=gamma)
+        ema = beta * ema + (1 - beta) * th
+    T = steps[-1]
+    w = (steps ** (gamma + 1) - (steps - k) ** (gamma + 1)) / T ** (gamma + 1)
+    assert w.sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(ema, w @ theta, rtol=1e-10, atol=1e-12)
+    if gamma == 0 and k == 1:
+        np.testing.assert_allclose(ema, theta.mean(0), rtol=1e-10)
+    late = w[steps > T / 2].sum()  # the weight on the second half of the run: more with larger γ
+    assert late == pytest.approx(1 - 0.5 ** (gamma + 1), abs=2 * k / T * (gamma + 1))
+
+
+def test_exponential_ema_beta_keeps_the_decay_and_warm_up():
+    from spodify.training.module import ema_beta
+
+    assert ema_beta(20_000, 1, decay=0.999, warmup=True) == pytest.approx(0.999)  # (1+t)/(10+t) > 0.999 from t = 8991
+    assert ema_beta(5000, 1, decay=0.999, warmup=True) == pytest.approx(5001 / 5010)
+    assert ema_beta(10, 1, decay=0.999, warmup=True) == pytest.approx(11 / 20)
+    assert ema_beta(10, 2, decay=0.9, warmup=False) == pytest.approx(0.81)
 
 
 def test_ema_is_the_sampling_network_and_starts_as_a_copy():

@@ -335,3 +335,33 @@ def test_build_takes_the_trainer_keys_from_the_schema(art, tmp_path):
         cfg.trainer.log_every_n_steps = 3  # as +trainer.log_every_n_steps=3
     _, _, trainer = build(cfg, tmp_path, logger=False)
     assert trainer.max_steps == 7 and trainer.log_every_n_steps == 3
+
+
+@pytest.mark.parametrize("accumulate", [1, 2])
+def test_power_ema_in_training_is_the_mean_of_the_iterates(art, tmp_path, accumulate):
+    """ema.gamma = 0 in a real run: net_ema (and guide_ema) after T optimiser steps is the plain
+    mean of the T iterates, with gradient accumulation too (one update per optimiser step, not per
+    micro-batch)."""
+    import lightning.pytorch as pl
+
+    cfg = tiny_cfg(art.root, **{"trainer.max_steps": 12, "trainer.val_check_interval": 1000, "ema.gamma": 0.0,
+                                "trainer.accumulate_grad_batches": accumulate, "guide.enabled": True,
+                                "guide.model.width": 16, "guide.model.depth": 1, "guide.model.emb_dim": 8})
+    dm, module, trainer = build(cfg, tmp_path, logger=False)
+    seen: dict[int, dict[str, torch.Tensor]] = {}
+
+    class Record(pl.Callback):
+        def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+            if trainer.global_step == 0:  # accumulating the first step: nothing stepped yet
+                return
+            seen.setdefault(trainer.global_step, {k: v.detach().clone() for k, v in pl_module.state_dict().items()
+                                                  if k.startswith(("net.", "guide."))})
+
+    trainer.callbacks.append(Record())
+    trainer.fit(module, datamodule=dm)
+    assert sorted(seen) == list(range(1, 13))
+    state = module.state_dict()
+    for prefix in ("net.", "guide."):
+        for k in (k for k in seen[12] if k.startswith(prefix)):
+            mean = torch.stack([seen[t][k] for t in range(1, 13)]).mean(0)
+            torch.testing.assert_close(state[prefix[:-1] + "_ema." + k[len(prefix):]], mean, rtol=1e-5, atol=1e-6, msg=k)

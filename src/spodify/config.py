@@ -174,12 +174,22 @@ class OptimConfig:
 
 @dataclass
 class EMAConfig:
-    """EMA of the weights (used for validation, previews and sampling).
+    """EMA of the weights (used for validation, previews and sampling), for the main network and
+    the guide alike.
 
-    warmup: decay_t = min(decay, (1 + t)/(10 + t)), so short runs still average sensibly.
-    update_every: update every k steps with decay^k (cheaper; 1 = every step).
+    gamma: the power-function profile of EDM2 (Karras et al. 2024, "Analyzing and improving the
+      training dynamics of diffusion models"): after T steps the EMA is the average of the
+      iterates θ_τ weighted ∝ τ^γ — a window that grows with the run (relative width
+      σ_rel = √((γ+1)/((γ+2)²(γ+3))), 0.19 at γ = 2), so it means the same at any max_steps.
+      The default γ = 2 is measured in docs/generator.md ("Session 7"): with autoguidance it
+      raised single-component chairs from 39 % to ~55 % against decay 0.999. null: the
+      exponential profile below;
+    decay: β of the exponential profile (gamma null), θ_ema ← β θ_ema + (1 − β) θ;
+    warmup: (exponential) decay_t = min(decay, (1 + t)/(10 + t)), so short runs still average sensibly;
+    update_every: update every k steps (exponential: with decay^k; power: the exact β over k steps).
     """
 
+    gamma: Optional[float] = 2.0
     decay: float = 0.999
     enabled: bool = True
     warmup: bool = True
@@ -536,6 +546,7 @@ def _check_train(c: _Checks) -> None:
     c.dotted_name("optim._target_")
     c.dotted_name("model._target_")
     c.number("ema.decay", 0.0, 1.0, hi_open=True)
+    c.number("ema.gamma", 0.0, optional=True)
     c.number("ema.update_every", 1, integer=True)
     c.number("monitor.log_every_n_steps", 1, integer=True)
     c.number("monitor.preview_every_n_steps", 0, integer=True)

@@ -111,6 +111,7 @@ class _HotState:
     ema_decay: float
     ema_every: int
     ema_warmup: bool
+    ema_gamma: Optional[float]
     log_every: int
     grad_clip: float
     slots: SumSlots
@@ -122,6 +123,22 @@ class _HotState:
     params: Optional[list[Tensor]] = None
     ema_params: Optional[list[Tensor]] = None  # the EMA copies (net_ema, then guide_ema) …
     ema_sources: Optional[list[Tensor]] = None  # … and the trained tensors they follow (net, then guide)
+    ema_last_step: Optional[int] = None  # the optimiser step of the last update (accumulation calls once per micro-batch)
+
+
+def ema_beta(t: int, k: int = 1, *, decay: float = 0.999, warmup: bool = True, gamma: Optional[float] = None) -> float:
+    """β of the EMA update θ_ema ← β θ_ema + (1 − β) θ_t after optimiser step t (1-based), k steps
+    after the previous update.
+
+    gamma set: the power-function profile (EDM2, Karras et al. 2024): β = ((t − k)/t)^(γ+1) (0 at
+    t ≤ k: the first update copies θ), which telescopes to θ_ema(T) = Σ_τ (τ^(γ+1) − (τ−k)^(γ+1))
+    / T^(γ+1) · θ_τ over the update steps τ = k, 2k, …, T — the iterates averaged with weights ∝ τ^γ.
+    gamma None: the exponential profile β = decay^k, with warm-up min(β, (1 + t)/(10 + t)).
+    """
+    if gamma is not None:
+        return 0.0 if t <= k else ((t - k) / t) ** (gamma + 1.0)
+    beta = decay**k
+    return min(beta, (1 + t) / (10 + t)) if warmup else beta
 
 
 OPTIMIZER_EXTRAS = ("warmup_steps", "decay_steps", "grad_clip")  # optim keys the module applies itself (not the optimizer's arguments)
@@ -183,6 +200,7 @@ class SpoDifyModule(pl.LightningModule):
         # Per-step state lives in a plain object: no OmegaConf lookups or nn.Module.__setattr__ in the hot path.
         self.hot = _HotState(
             ema_decay=float(c.ema.decay), ema_every=max(1, int(c.ema.update_every)), ema_warmup=bool(c.ema.warmup),
+            ema_gamma=None if c.ema.get("gamma") is None else float(c.ema.gamma),
             log_every=max(1, int(c.monitor.log_every_n_steps)), grad_clip=float(c.optim.grad_clip or 0.0),
             slots=SumSlots(self.sigma_edges.numel() + 1),
         )
@@ -343,7 +361,7 @@ class SpoDifyModule(pl.LightningModule):
 
     @torch.no_grad()
     def _update_ema(self) -> None:
-        """θ_ema ← β θ_ema + (1 − β) θ, β = decay^k every k steps (with warm-up min(β, (1+t)/(10+t)))."""
+        """θ_ema ← β θ_ema + (1 − β) θ every k steps, β from `ema_beta` (power or exponential profile)."""
         hot = self.hot
         if self.net_ema is None:
             return
@@ -351,9 +369,11 @@ class SpoDifyModule(pl.LightningModule):
         k = hot.ema_every
         if t % k:
             return
-        beta = hot.ema_decay**k
-        if hot.ema_warmup:
-            beta = min(beta, (1 + t) / (10 + t))
+        if self._trainer is not None:
+            if t == hot.ema_last_step:  # the same optimiser step again (gradient accumulation): θ has not moved
+                return
+            hot.ema_last_step = t
+        beta = ema_beta(t, k, decay=hot.ema_decay, warmup=hot.ema_warmup, gamma=hot.ema_gamma)
         if hot.ema_params is None:
             hot.ema_params, hot.ema_sources = list(self.net_ema.parameters()), list(self.net.parameters())
             if self.guide_ema is not None:
@@ -550,4 +570,4 @@ def load_module(ckpt_path: str | Path, device: str | torch.device = "cpu") -> Sp
     return module.to(device).eval()
 
 
-__all__ = ["SpoDifyModule", "check_artifact_hash", "instantiate_parts", "load_module", "lr_factor", "sigma_bin_edges", "CHECKPOINT_KEY", "OPTIMIZER_EXTRAS"]
+__all__ = ["SpoDifyModule", "check_artifact_hash", "ema_beta", "instantiate_parts", "load_module", "lr_factor", "sigma_bin_edges", "CHECKPOINT_KEY", "OPTIMIZER_EXTRAS"]
