@@ -3,12 +3,12 @@
 # config with `python train.py --cfg job`. The keys, by group:
 #   d, train_rows (all | fit), alpha_normalization (minmax | standard | global), seed, batch_size,
 #   ckpt_path ("last" or a file: resume), artifact_dir (an existing artifact instead of data + encoder),
-#   data_on_device, checkpoint_every_n_steps, compile, num_threads, paths.cache_dir
+#   data_on_device, checkpoint_every_n_steps, keep_checkpoints, compile, num_threads, paths.cache_dir
 #   loss.*     lambda (L = (1 − λ) L_α + λ L_C), basis_mode (closed_form | materialize), P_mean, P_std
 #   optim.*    the optimiser, built by _target_ (torch.optim.AdamW) as a partial: lr, weight_decay, betas, fused;
 #              warmup_steps, decay_steps (linear decay to 0 over the last steps of trainer.max_steps)
 #              and grad_clip (global norm, folded into fused AdamW) are the module's
-#   ema.*      decay, enabled, warmup, update_every
+#   ema.*      gamma (EDM2's power profile; null: exponential), decay, enabled, warmup, update_every
 #   guide.*    autoguidance: enabled (train a weaker denoiser beside the main one), weight (the guidance
 #              weight generation uses; 1: off), sigma_lo / sigma_hi (the σ range where it applies),
 #              model (its network by _target_; mlp_small's sizes)

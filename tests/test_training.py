@@ -365,3 +365,48 @@ def test_power_ema_in_training_is_the_mean_of_the_iterates(art, tmp_path, accumu
         for k in (k for k in seen[12] if k.startswith(prefix)):
             mean = torch.stack([seen[t][k] for t in range(1, 13)]).mean(0)
             torch.testing.assert_close(state[prefix[:-1] + "_ema." + k[len(prefix):]], mean, rtol=1e-5, atol=1e-6, msg=k)
+
+
+def test_kept_snapshots_average_into_a_power_profile_run(art, tmp_path):
+    """keep_checkpoints=true keeps step_NNNNNN.ckpt every checkpoint_every_n_steps; the post-hoc
+    average of their EMA networks has the weights (s_i^(γ+1) − s_{i−1}^(γ+1)) / s_n^(γ+1), and the
+    averaged run samples like any run (scripts/average_snapshots.py)."""
+    import subprocess
+    import sys
+
+    from spodify.pipeline.generate import load_model
+    from spodify.training.posthoc_ema import snapshot_paths, snapshot_weights, write_averaged_run
+
+    np.testing.assert_allclose(snapshot_weights([5, 10, 15, 20], 0.0), [0.25] * 4)
+    np.testing.assert_allclose(snapshot_weights([5, 10, 15, 20], 2.0), np.array([1, 7, 19, 37]) / 64)
+    np.testing.assert_allclose(snapshot_weights([3, 10], 1.5).sum(), 1.0)
+    with pytest.raises(ValueError, match="increasing"):
+        snapshot_weights([10, 5], 2.0)
+
+    run = tmp_path / "run"
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 20, "trainer.val_check_interval": 1000, "checkpoint_every_n_steps": 5,
+                                "keep_checkpoints": True, "ema.gamma": None, "ema.decay": 0.5, "ema.warmup": False}), run_dir=run)
+    paths = snapshot_paths(run)
+    assert [p.name for p in paths] == [f"step_{s:06d}.ckpt" for s in (5, 10, 15, 20)]
+    snaps = [torch.load(p, map_location="cpu", weights_only=False)["state_dict"] for p in paths]
+    for gamma in (0.0, 2.0):
+        out = write_averaged_run(run, gamma, tmp_path / f"g{gamma}")
+        got = torch.load(out / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+        w = snapshot_weights([5, 10, 15, 20], gamma)
+        for k in (k for k in snaps[-1] if k.startswith("net_ema.")):
+            torch.testing.assert_close(got["state_dict"][k], sum(float(wi) * s[k] for wi, s in zip(w, snaps)), msg=k)
+            torch.testing.assert_close(got["state_dict"][k.replace("net_ema.", "net.")], snaps[-1][k.replace("net_ema.", "net.")])
+        assert got["spodify"]["posthoc_ema"]["steps"] == [5, 10, 15, 20]
+        assert json.loads((out / "run.json").read_text())["posthoc_ema"]["gamma"] == gamma
+    gen, _ = load_model(tmp_path / "g2.0" / "checkpoints" / "last.ckpt", device="cpu")
+    assert np.isfinite(gen.sample_alpha(torch.randn(2, 12), num_steps=4)).all()
+
+    plain = tmp_path / "plain"
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 5, "trainer.val_check_interval": 1000, "checkpoint_every_n_steps": 5}), run_dir=plain)
+    assert sorted(p.name for p in (plain / "checkpoints").iterdir()) == ["last.ckpt"]  # the default keeps only last.ckpt
+    script = Path(__file__).resolve().parents[1] / "scripts" / "average_snapshots.py"
+    r = subprocess.run([sys.executable, str(script), str(plain), "--gamma", "2"], capture_output=True, text=True)
+    assert r.returncode == 2 and "keep_checkpoints=true" in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, str(script), str(run), "--gamma", "1", "--out", str(tmp_path / "cli")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "cli" / "gamma_1" / "checkpoints" / "last.ckpt").exists() and "4 snapshots" in r.stdout

@@ -263,6 +263,9 @@ class TrainConfig:
     """train.py. artifact_dir: use this artifact instead of building one from data+encoder;
     data_on_device: keep α̂ on the device and index batches (false: a torch DataLoader);
     ckpt_path: "last" (<run dir>/checkpoints/last.ckpt) or a path, to resume;
+    keep_checkpoints: also keep every checkpoint_every_n_steps checkpoint as
+      checkpoints/step_NNNNNN.ckpt (~69 MB each at the default model), the snapshots
+      `python scripts/average_snapshots.py` averages into another EMA profile after training;
     compile: torch.compile the denoiser; num_threads: torch threads (None: torch's default);
     train_rows: fit (the basis's fit shapes) | all (also the shapes projected onto the basis
     without fitting it, data.select=random|cluster; never the held-out ones);
@@ -281,6 +284,7 @@ class TrainConfig:
     artifact_dir: Optional[str] = None
     data_on_device: bool = True
     checkpoint_every_n_steps: int = 5000
+    keep_checkpoints: bool = False
     compile: bool = False
     num_threads: Optional[int] = None
     data: DataConfig = field(default_factory=DataConfig)

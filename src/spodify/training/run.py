@@ -131,7 +131,9 @@ def callbacks_of(cfg: DictConfig, run_dir: Path, trainer_kwargs: dict[str, Any],
     m = cfg.monitor
     callbacks: list[pl.Callback] = []
     if trainer_kwargs.get("enable_checkpointing", True):
-        callbacks.append(ModelCheckpoint(dirpath=last_checkpoint(run_dir).parent, save_top_k=0, save_last=True,
+        keep = bool(cfg.get("keep_checkpoints"))  # step_NNNNNN.ckpt beside last.ckpt (scripts/average_snapshots.py)
+        callbacks.append(ModelCheckpoint(dirpath=last_checkpoint(run_dir).parent, save_top_k=-1 if keep else 0, save_last=True,
+                                         filename="step_{step:06d}", auto_insert_metric_name=False,
                                          every_n_train_steps=cfg.checkpoint_every_n_steps))
     if trainer_kwargs.get("enable_progress_bar", True):
         callbacks.append(TQDMProgressBar(refresh_rate=m.progress_refresh_rate))
