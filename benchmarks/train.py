@@ -2,7 +2,7 @@
 
     python benchmarks/train.py                 # everything (~10 min on 2 CPU cores)
     python benchmarks/train.py --quick         # fewer steps, no 130³ basis
-    python benchmarks/train.py --only basis    # sections: basis data width threads ema overhead generation
+    python benchmarks/train.py --only basis    # sections: basis data width batch threads ema overhead generation
 
 Every training measurement runs the real Lightning stack (SpectralDataModule +
 SpoDifyModule + Trainer, TensorBoard logger on, validation and previews off) in a
@@ -17,6 +17,7 @@ Sections:
   basis       closed-form L_C vs materialised L_C = ‖(denorm(D) − denorm(α̂)) V_dᵀ‖²/m
   data        batches indexed on the device vs a torch DataLoader over the same tensor
   width       it/s and parameters vs MLP width (depth 2)
+  batch       it/s and rows/s vs batch size (32, 64 — the default — and 128)
   threads     torch threads 1 vs 2
   ema         EMA every step vs every 4 steps
   overhead    the same step in a bare PyTorch loop vs Lightning, and with torch.compile
@@ -253,7 +254,7 @@ def main() -> None:
 
     import torch
 
-    sections = args.only or ["basis", "data", "width", "threads", "ema", "overhead", "generation"]
+    sections = args.only or ["basis", "data", "width", "batch", "threads", "ema", "overhead", "generation"]
     steps = 100 if args.quick else args.steps
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
@@ -261,7 +262,7 @@ def main() -> None:
     print(f"# SpoDify training benchmark\n")
     print(f"torch {torch.__version__}, {os.cpu_count()} CPUs, torch threads {th}, "
           f"CUDA {'yes: ' + torch.cuda.get_device_name(0) if torch.cuda.is_available() else 'no'}; "
-          f"load average at start {load_now()}; batch 32, d = 512, λ = 0.3, default model (conf/model/mlp.yaml)\n")
+          f"load average at start {load_now()}; batch 32 (except the batch section), d = 512, λ = 0.3, default model (conf/model/mlp.yaml)\n")
     base = {"threads": th, "steps": steps, "warmup": 20}
     a64 = str(artifact_for(cache, 64))
 
@@ -302,6 +303,17 @@ def main() -> None:
         for w, res in zip(widths, run_all(specs, args.repeats)):
             n = res.get("num_parameters", 0)
             print(f"| {w} | {n / 1e6:.2f} M | {fmt_train(res)} |", flush=True)
+        print()
+
+    if "batch" in sections:
+        print("## Batch size (default model and guide, closed form)\n")
+        print("| batch_size | it/s | it/CPU-s | peak RSS MB | rows/s | steps/s vs batch 32 |\n|---|---|---|---|---|---|")
+        sizes = (32, 64, 128)
+        results = run_all([dict(base, artifact=a64, batch_size=b) for b in sizes], args.repeats)
+        ref = results[0].get("it_per_s", float("nan"))
+        for b, res in zip(sizes, results):
+            it = res.get("it_per_s", float("nan"))
+            print(f"| {b} | {fmt_train(res)} | {it * b:.0f} | {it / ref:.2f} |", flush=True)
         print()
 
     if "threads" in sections:

@@ -55,6 +55,23 @@ def test_atomic_helpers_replace_whole_files(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "x.npy"]  # no temporaries left
 
 
+def test_atomic_writes_honour_the_umask_like_open(tmp_path):
+    """Files written through a temporary (mkstemp: 0600) get the mode a plain open() would give."""
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_json(tmp_path / "a.json", {"b": 1})
+        (tmp_path / "plain.txt").write_text("x")
+        assert stat.S_IMODE((tmp_path / "a.json").stat().st_mode) == stat.S_IMODE((tmp_path / "plain.txt").stat().st_mode) == 0o644
+        os.umask(0o077)
+        atomic_save_npy(tmp_path / "x.npy", np.ones(2))
+        assert stat.S_IMODE((tmp_path / "x.npy").stat().st_mode) == 0o600
+    finally:
+        os.umask(old)
+
+
 def test_row_round_trip_info_and_failures(tmp_path):
     store = CoefficientStore(tmp_path / "s", SETTINGS)
     key = store.key("fp")

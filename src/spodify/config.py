@@ -213,8 +213,8 @@ class TrainerConfig:
     """Keyword arguments of lightning.Trainer: conf/trainer/ picks a set (default: these,
     ddp: several devices or nodes); any other Trainer argument: +trainer.<key>=<value>.
 
-    max_steps: the paper trains 100k; 40k trains the default in 28-45 min on our 2-core CPU
-      (docs/results.md: 43.6 min at one thread measured, 28 min at two extrapolated);
+    max_steps: the paper trains 100k; 40k trains the default (batch 64, with the guide) in
+      25.5 min at two threads on our 2-core CPU (27.4 it/s; docs/results.md);
     val_check_interval: in optimiser steps (check_val_every_n_epoch is None);
     gradient_clip_val: None leaves the clipping to optim.grad_clip (folded into fused AdamW);
     enable_model_summary: off (the log names the denoiser and its parameters).
@@ -262,6 +262,9 @@ class MonitorConfig:
 class TrainConfig:
     """train.py. artifact_dir: use this artifact instead of building one from data+encoder;
     data_on_device: keep α̂ on the device and index batches (false: a torch DataLoader);
+    batch_size: rows per optimiser step (per device under DDP); 64 is measured in
+      docs/generator.md ("Session 7"): against 32 it costs 23 % in it/s on a 2-core CPU and
+      raised single-component chairs from 54 % to 62.5 % (1-NNA 65 → 58.5 %) at 40k steps;
     ckpt_path: "last" (<run dir>/checkpoints/last.ckpt) or a path, to resume;
     keep_checkpoints: also keep every checkpoint_every_n_steps checkpoint as
       checkpoints/step_NNNNNN.ckpt (~69 MB each at the default model), the snapshots
@@ -278,7 +281,7 @@ class TrainConfig:
     train_rows: str = "all"
     alpha_normalization: str = "minmax"
     seed: int = 0
-    batch_size: int = 32
+    batch_size: int = 64
     num_workers: int = 0
     ckpt_path: Optional[str] = None
     artifact_dir: Optional[str] = None

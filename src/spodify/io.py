@@ -27,6 +27,13 @@ import numpy as np
 __all__ = ["atomic_path", "atomic_write_text", "atomic_write_json", "atomic_save_npy", "read_json", "json_safe"]
 
 
+def _umask() -> int:
+    """The process' umask (read by setting and restoring it)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
     """Yield a fresh temporary path beside `path`; on a clean exit rename it onto `path`.
@@ -40,6 +47,8 @@ def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
     os.close(fd)
     try:
         yield Path(tmp)
+        if os.path.exists(tmp):
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a plain open() would honour the umask
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
