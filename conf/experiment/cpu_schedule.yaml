@@ -7,11 +7,15 @@
 # mlp_small 157-170 it/s, the default mlp (4.07M parameters) 36.6 it/s; at equal wall time
 # (7000 vs 1500 steps, ~45 s) mlp_small reached a lower validation loss (0.747 vs 0.759).
 # No guide: the small denoiser is the default guide's size (a guide must be weaker), and the
-# ablation tables were measured without autoguidance.
+# ablation tables were measured without autoguidance — and at batch 32 with EMA decay 0.999
+# (the defaults before session 7), kept here so the preset reproduces those tables.
 defaults:
   - override /model: mlp_small
 guide:
   enabled: false
+batch_size: 32
+ema:
+  gamma: null
 num_threads: 1
 encoder:
   workers: 1
