@@ -132,7 +132,7 @@ class GuideConfig:
     """Autoguidance (Karras et al. 2024, "Guiding a diffusion model with a bad version of itself").
 
     enabled: train a weaker denoiser beside the main one, in the same run, on the same batches
-      (its own AdamW at optim.lr, its own EMA at ema.decay); generation then samples
+      (its own AdamW at optim.lr, its own EMA with the profile of ema.*); generation then samples
       D = D_guide + weight (D_main − D_guide), pushing each step away from where the weaker
       network puts its mass (the blends between training shapes) towards where the main one is sure;
     weight: the guidance weight w generation uses (1: the main network alone, the guide unused);

@@ -7,7 +7,9 @@ built here from `loss.*`: it needs the data statistics known only at setup, and 
 `lambda` cannot be a Python argument name. It holds two copies of the preconditioned
 network, `net` (trained) and `net_ema` (the EMA, used for validation, previews and
 sampling — NVlabs/edm's layout), so the checkpoint's state dict carries both and
-resume needs nothing special. Per-step work stays on the device: loss terms and
+resume needs nothing special. The EMA's profile is `ema_beta`'s: EDM2's power function
+(`ema.gamma`, the default: the iterates weighted ∝ τ^γ, a function of the step alone, so a
+resumed run continues it exactly) or the exponential one (`ema.decay`). Per-step work stays on the device: loss terms and
 σ-binned sums are accumulated in one tensor and sent to the logger every
 `monitor.log_every_n_steps` steps (one host sync per interval, not per step).
 
