@@ -9,7 +9,7 @@ do not see: shapes that decode in one piece. Three tables, each optional:
   plus ``temperature`` (latents × t) and ``guidance`` (the autoguidance weight; default the run's).
 * ``--truncate K …``: samples and the oracle decoded from their first K features (the rest
   set to the training mean): where in the spectrum the breaks are.
-* ``--renoise S …``: held-out shapes noised to σ = S (in α̂) and sampled back down to 0 by the
+* ``--renoise S …``: validation shapes noised to σ = S (in α̂) and sampled back down to 0 by the
   model (SDEdit): small S tests the model's fine denoising, large S its choice of the coarse
   shape; where the share drops is the noise range that breaks the samples.
 * ``--guidance W … [--guide CKPT]``: autoguidance (Karras et al. 2024): the run's network guided
@@ -19,7 +19,7 @@ do not see: shapes that decode in one piece. Three tables, each optional:
   inside ``--guidance-interval LO HI`` (the run's own setting is guide.sigma_lo/hi; this table
   uses the flag, default every σ, so a table means the same on any run).
 * ``--ceilings``: the same share for rows that are not generated — the basis's fit rows,
-  projected training rows, held-out chairs projected onto the basis, and the oracle with
+  projected training rows, validation chairs projected onto the basis, and the oracle with
   Gaussian noise of a given size per feature in α̂.
 
     python benchmarks/connectivity.py outputs/train/<run> --sampler --truncate 512 256 192 --ceilings
@@ -158,7 +158,7 @@ def main() -> None:
         table("decoded from the first K features (the rest = training mean)", ["K", "samples single %", "oracle single %"], rows)
 
     if args.renoise:
-        held = art.heldout_features[: min(args.samples, art.num_heldout), : gen.d]
+        held = art.rows("validation", gen.d)[0][: args.samples]  # tuning tools read the validation split, never test
         y = torch.as_tensor(gen.normalizer.normalize(held), dtype=torch.float64)
         kw = gen.sampler
         schedule = sigmas(kw["num_steps"], kw["sigma_min"], kw["sigma_max"], kw["rho"])
@@ -172,17 +172,16 @@ def main() -> None:
             q = score(dec, gen.normalizer.denormalize(out.cpu().numpy()))
             moved = float(torch.linalg.vector_norm(out.cpu() - y, dim=1).median())
             rows.append([s, q["single %"], q["components"], moved])
-        table(f"{len(held)} held-out shapes noised to σ and sampled back by the model", ["σ", "single %", "components", "median ‖α̂_out − α̂_in‖"], rows)
+        table(f"{len(held)} validation shapes noised to σ and sampled back by the model", ["σ", "single %", "components", "median ‖α̂_out − α̂_in‖"], rows)
 
     if args.ceilings:
         n = args.samples
-        nh = art.num_heldout
         rows = [["samples", *score(dec, samples).values()], ["oracle (random training rows)", *score(dec, oracle).values()],
                 ["fit rows (in the SVD)", *score(dec, art.features[:n, : gen.d]).values()]]
-        projected = art.heldout_features[nh : nh + n, : gen.d]
+        projected = art.rows("projected", gen.d)[0][:n]
         if len(projected):
             rows.append(["projected training rows (not in the SVD)", *score(dec, projected).values()])
-        rows.append(["held-out shapes projected onto the basis", *score(dec, art.heldout_features[: min(n, nh), : gen.d]).values()])
+        rows.append(["validation shapes projected onto the basis", *score(dec, art.rows("validation", gen.d)[0][:n]).values()])
         y = gen.normalizer.normalize(oracle)
         for s in args.noise:
             rows.append([f"oracle + N(0, {s}²) per feature in α̂", *score(dec, gen.normalizer.denormalize(y + s * rng.standard_normal(y.shape))).values()])

@@ -1,7 +1,7 @@
 """Generator levers on the embedded chairs: which settings make samples that are chairs.
 
 Trains the EDM denoiser in plain PyTorch (the same EDMPrecond, MLPDenoiser and sampler as
-train.py, no Lightning) under one setting, samples, decodes and scores against held-out
+train.py, no Lightning) under one setting, samples, decodes and scores against validation
 chairs beside two baselines measured in the same run on the same references:
 
   oracle    training chairs decoded through the same basis (the representation's ceiling)
@@ -145,7 +145,7 @@ def main() -> None:
     from spodify.pipeline.evaluate import _source_meshes  # noqa: PLC0415
 
     train_alpha, _ = art.training_rows(args.d, include_projected=args.projected)
-    refs = _source_meshes(art.meta, art.reference_ids[: args.refs], "references")
+    refs = _source_meshes(art.meta, art.split_ids("validation")[: args.refs], "validation references")  # tuning: never the test split
     refs_pc, _ = pointclouds(refs, args.points, 1_000_003, "unit_cube", "points: refs")
     nov = {}
     if args.novelty:

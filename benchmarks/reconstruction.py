@@ -56,7 +56,7 @@ def main() -> None:
         folder.mkdir()
         for name in args.meshes:
             os.symlink(src / f"{name}.off", folder / f"{name}.off")
-        data = DataConfig(name="cgal", source="folder", root=str(folder), heldout_fraction=0.0)
+        data = DataConfig(name="cgal", source="folder", root=str(folder), validation_fraction=0.0, test_fraction=0.0)
         print(f"| limiter | mesh | Chamfer (unit box) | IoU |\n|---|---|---|---|")
         for lim in args.limiters:
             t0 = time.perf_counter()

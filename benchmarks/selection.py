@@ -136,7 +136,7 @@ def run_projection(args) -> None:
     from spodify.selection import chamfer_matrix, cluster_selection, surface_clouds
 
     cache = Path(args.cache).resolve()
-    data = DataConfig(name="chairs", source="procedural", family="chairs", num_shapes=args.num_shapes, seed=0, heldout_fraction=0.0)
+    data = DataConfig(name="chairs", source="procedural", family="chairs", num_shapes=args.num_shapes, seed=0, validation_fraction=0.0, test_fraction=0.0)
     enc = EncoderConfig(resolution=args.resolution, workers=args.workers)
     sources = list_sources(data)
     store = store_for(enc, cache)

@@ -47,17 +47,18 @@ def test_oracle_draws_training_rows_without_replacement() -> None:
         baseline_alpha("gauss", alpha, 3)
 
 
-def test_training_rows_never_include_the_heldout(tmp_path) -> None:
-    """train_rows=all adds the unselected (projected) rows, never the held-out ones; references are
-    the held-out ones only."""
+def test_training_rows_never_include_the_references(tmp_path) -> None:
+    """train_rows=all adds the projected rows, never a validation or test row; each split reads its own rows."""
     from spodify.encoder.artifact import SpectralArtifact
 
     r = 4
     art = SpectralArtifact(
-        root=tmp_path, features=np.ones((3, r)), heldout_features=np.stack([np.full(r, 2.0), np.full(r, 2.0), np.full(r, 3.0)]),
-        singular_values=np.ones(r), ids=["f0", "f1", "f2"], heldout_ids=["h0", "h1", "u0"], meta={"num_heldout": 2},
+        root=tmp_path, features=np.ones((3, r)), singular_values=np.ones(r), ids=["f0", "f1", "f2"], meta={},
+        split_features={"projected": np.full((1, r), 3.0), "validation": np.full((1, r), 2.0), "test": np.full((1, r), 5.0)},
+        split_ids_={"projected": ["u0"], "validation": ["v0"], "test": ["t0"]},
     )
-    assert art.reference_ids == ["h0", "h1"]
+    assert art.split_ids("test") == ["t0"] and art.split_ids("validation") == ["v0"]
+    np.testing.assert_array_equal(art.rows("test", 2)[0], [[5.0, 5.0]])
     a, ids = art.training_rows(2)
     assert ids == ["f0", "f1", "f2"] and a.shape == (3, 2)
     a, ids = art.training_rows(2, include_projected=True)

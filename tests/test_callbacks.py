@@ -51,7 +51,7 @@ def test_preview_metrics_equal_a_brute_force_reference(art, tmp_path):
     meshes = decode_features(art.features[:4, :D], art, progress=False)
     valid = [m for m in meshes if m is not None and len(m.faces) > 0]
     assert metrics["preview/valid_fraction"] == len(valid) / 4 and len(valid) >= 3
-    refs = [m for m in decode_features(art.heldout_features[:4, :D], art, progress=False) if m is not None and len(m.faces) > 0]
+    refs = [m for m in decode_features(art.rows("validation", D)[0][:4], art, progress=False) if m is not None and len(m.faces) > 0]
     P = meshes_to_pointclouds(valid, 512, seed=2, normalization=None, progress=False).astype(np.float64)
     Q = meshes_to_pointclouds(refs, 512, seed=1, normalization=None, progress=False).astype(np.float64)
     want = np.mean([min(_chamfer_reference(p, q) for q in Q) for p in P])
@@ -63,7 +63,7 @@ def test_preview_metrics_equal_a_brute_force_reference(art, tmp_path):
 def test_samples_equal_to_references_score_lower(art):
     """Held-out α previewed against the held-out shapes: nearer than fit shapes are (a known ordering)."""
     cb = PreviewCallback(num_samples=4, num_points=512, num_references=4)
-    same = cb.preview(_trainer(art, 1), FixedSampler(art.heldout_features[:4, :D]), 1)["preview/chamfer_nn"]
+    same = cb.preview(_trainer(art, 1), FixedSampler(art.rows("validation", D)[0][:4]), 1)["preview/chamfer_nn"]
     other = cb.preview(_trainer(art, 2), FixedSampler(art.features[4:8, :D]), 2)["preview/chamfer_nn"]
     assert same < other
 

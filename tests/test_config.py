@@ -82,13 +82,13 @@ def test_the_composed_defaults_are_the_schemas():
         assert {k: v for k, v in composed.items() if k not in groups} == {k: v for k, v in plain.items() if k not in groups}, name
 
 
-def test_default_data_trains_on_every_non_held_out_shape_and_paper_data_on_the_fit_rows():
+def test_default_data_trains_on_every_training_shape_and_paper_data_on_the_fit_rows():
     default = _compose("train")
     assert (default.data.num_shapes, default.data.select, default.data.select_n, default.train_rows) == (10000, "random", 1000, "all")
     assert fit_rank_bound(default.data, default.encoder) == 1000  # the basis stays the paper's n = 1000
     paper = _compose("train", "experiment=paper_data")
     assert (paper.data.num_shapes, paper.data.select, paper.train_rows) == (1000, "all", "fit")
-    assert fit_rank_bound(paper.data, paper.encoder) == 900
+    assert fit_rank_bound(paper.data, paper.encoder) == 800  # 100 validation + 100 test references held out
 
 
 def test_data_airplanes_and_encoder_paper_compose():
@@ -145,7 +145,9 @@ BAD_TRAIN = [
     (["data.family=boats"], "data.family='boats' is not one of: chairs, airplanes"),
     (["data.select=best"], "data.select='best' is not one of: all, random, cluster"),
     (["data.select=random", "data.select_n=null"], "data.select_n=None must be an integer"),
-    (["data.heldout_fraction=1.0"], "data.heldout_fraction=1.0 is outside the allowed range [0.0, 1.0)"),
+    (["data.test_fraction=1.0"], "data.test_fraction=1.0 is outside the allowed range [0.0, 1.0)"),
+    (["data.validation_fraction=-0.1"], "data.validation_fraction=-0.1 is outside the allowed range [0.0, 1.0)"),
+    (["data.validation_fraction=0.5", "data.test_fraction=0.5"], "data.validation_fraction=0.5 + data.test_fraction=0.5 must stay below 1"),
     (["data.num_shapes=0"], "data.num_shapes=0 is outside"),
     (["d=0"], "d=0 is outside the allowed range [1, inf]"),
     (["train_rows=every"], "train_rows='every' is not one of: fit, all"),

@@ -43,10 +43,10 @@ def test_dataloader_path_gives_the_normalised_training_rows(art):
     assert not np.allclose(rows, want)  # shuffled
     # the on-device path covers the same rows in its first pass
     assert _row_set(_epoch_rows(on.train_dataloader(), 5)) == _row_set(want)
-    # validation: the held-out rows in order, the same on both paths
+    # validation: the validation split's rows in order (never a test row), the same on both paths
     val_off = np.concatenate([b[0].numpy() for b in off.val_dataloader()])
     val_on = np.concatenate([b.numpy() if torch.is_tensor(b) else b[0].numpy() for b in on.val_dataloader()])
-    np.testing.assert_allclose(val_off, on.normalizer.normalize(art.heldout_features[:, :12]), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(val_off, on.normalizer.normalize(art.rows("validation", 12)[0]), rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(val_on, val_off)
 
 

@@ -16,7 +16,7 @@ from spodify.encoder.store import CoefficientStore
 
 @pytest.fixture(scope="module")
 def art(tmp_path_factory):
-    data = DataConfig(num_shapes=12, heldout_fraction=0.25)
+    data = DataConfig(num_shapes=16, validation_fraction=0.125, test_fraction=0.125)
     enc = EncoderConfig(resolution=16, workers=0, pictures=False)
     return SpectralArtifact.load(prepare_artifact(data, enc, tmp_path_factory.mktemp("diag"), progress=False))
 
@@ -29,7 +29,9 @@ def _rows(path):
 def _matrices(art):
     store = CoefficientStore(art.meta["store"], art.meta["row_settings"])
     X = store.matrix(art.meta["row_keys"]["fit"]).rows(0, len(art.ids)).astype(np.float64)
-    H = store.matrix(art.meta["row_keys"]["heldout"]).rows(0, len(art.heldout_ids)).astype(np.float64)
+    keys = [k for s in ("projected", "validation", "test") for k in art.meta["row_keys"][s]]
+    assert len(keys) == 4  # 2 validation + 2 test rows: rel_l2_heldout covers every row outside the basis
+    H = store.matrix(keys).rows(0, len(keys)).astype(np.float64)
     return X, H
 
 
@@ -52,7 +54,7 @@ def test_spectrum_csv_is_the_svd_of_the_fit_rows(art):
 
 def test_reconstruction_error_csv_equals_explicit_residuals(art):
     X, H = _matrices(art)
-    assert len(H) == 3 and len(X) == 9  # 12 shapes, a quarter held out
+    assert len(H) == 4 and len(X) == 12  # 16 shapes: 2 validation + 2 test held out
     V, A = np.asarray(art.basis(), dtype=np.float64), np.asarray(art.features, dtype=np.float64)
     rows = _rows(art.root / "reconstruction_error.csv")
     assert [int(r["d"]) for r in rows] == truncation_grid(art.rank)

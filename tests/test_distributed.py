@@ -126,15 +126,16 @@ def test_dask_encoding_and_basis_equal_the_local_path(client, reference, tmp_pat
 
 def test_prepare_artifact_on_a_scheduler_address(client, reference, tmp_path):
     """encoder.backend=dask encoder.scheduler=<address> builds the same artifact as backend=local."""
-    data = DataConfig(name="chairs", num_shapes=N, heldout_fraction=0.2)
+    data = DataConfig(name="chairs", num_shapes=N, validation_fraction=0.1, test_fraction=0.1)
     local = SpectralArtifact.load(prepare_artifact(data, EncoderConfig(resolution=R, workers=0, pictures=False),
                                                    tmp_path / "a", progress=False))
     enc = EncoderConfig(resolution=R, backend="dask", scheduler=client.scheduler.address, pictures=False)
     on_dask = SpectralArtifact.load(prepare_artifact(data, enc, tmp_path / "b", progress=False))
-    assert on_dask.ids == local.ids and on_dask.heldout_ids == local.heldout_ids
+    assert on_dask.ids == local.ids and all(on_dask.split_ids(s) == local.split_ids(s) for s in ("projected", "validation", "test"))
     np.testing.assert_allclose(on_dask.singular_values, local.singular_values, rtol=1e-10)
     np.testing.assert_allclose(on_dask.features, local.features, atol=1e-8 * local.singular_values[0])
-    np.testing.assert_allclose(on_dask.heldout_features, local.heldout_features, atol=1e-6 * local.singular_values[0])
+    for s in ("validation", "test"):
+        np.testing.assert_allclose(on_dask.rows(s)[0], local.rows(s)[0], atol=1e-6 * local.singular_values[0])
     np.testing.assert_allclose(on_dask.basis(), local.basis(), atol=1e-5)
     assert on_dask.meta["encoder"]["backend"] == "dask"
 

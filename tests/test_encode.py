@@ -46,7 +46,7 @@ def bad_folder(tmp_path):
 
 
 def test_bad_meshes_are_skipped_with_reasons(bad_folder, tmp_path):
-    data = DataConfig(name="bad", source="folder", root=str(bad_folder), heldout_fraction=0.0)
+    data = DataConfig(name="bad", source="folder", root=str(bad_folder), validation_fraction=0.0, test_fraction=0.0)
     sources = list_sources(data)
     assert sorted(s.id for s in sources) == ["empty", "flat", "garbage", "good_box", "good_sphere", "nan", "points"]
     store = store_for(EncoderConfig(resolution=16), tmp_path / "cache")
@@ -186,7 +186,7 @@ def test_full_rank_reconstruction_of_real_meshes_is_close(cgal_meshes, tmp_path)
     folder.mkdir()
     for name in ("cow", "elephant", "fandisk"):
         os.symlink(cgal_meshes / f"{name}.off", folder / f"{name}.off")
-    data = DataConfig(name="cgal", source="folder", root=str(folder), heldout_fraction=0.0)
+    data = DataConfig(name="cgal", source="folder", root=str(folder), validation_fraction=0.0, test_fraction=0.0)
     art = SpectralArtifact.load(prepare_artifact(data, EncoderConfig(resolution=64, workers=0), tmp_path / "c", progress=False))
     alphas = dict(zip(art.ids, art.features))
     rows = reconstruct_sources(list_sources(data), art, art.rank, tmp_path / "out", alphas, "fit", progress=False)

@@ -57,7 +57,7 @@ def world(tmp_path_factory):
         solid(i).export(meshes / f"solid_{i:02d}.obj")
     (meshes / "sheet.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n")  # no inside
     (meshes / "garbage.stl").write_bytes(b"\x00\x01 not an stl \xff" * 3)
-    data = [f"data=folder", f"data.root={meshes}", "data.heldout_fraction=0.3", f"paths.cache_dir={base / 'cache'}"]
+    data = [f"data=folder", f"data.root={meshes}", "data.validation_fraction=0.1", "data.test_fraction=0.2", f"paths.cache_dir={base / 'cache'}"]
     return {"base": base, "meshes": meshes, "data": data}
 
 
@@ -70,10 +70,11 @@ def test_reconstruct_builds_reports_and_writes_matching_meshes(world):
     assert f"{N_GOOD} of {N_GOOD + 2} shapes encoded, 2 left out" in first.stdout
     res = json.loads((out / "reconstruction.json").read_text())
     assert {"artifact", "d", "rank", "resolution", "summary", "shapes", "chamfer_definition"} <= set(res)
-    assert res["n_points"] == 5000 and res["d"] == 7 and res["resolution"] == 16 and res["rank"] == N_GOOD - 3  # 10 good, 30 % held out
-    assert set(res["summary"]) == {"fit", "heldout"}
-    assert res["summary"]["fit"]["count"] == 1 and res["summary"]["heldout"]["count"] == 1
+    assert res["n_points"] == 5000 and res["d"] == 7 and res["resolution"] == 16 and res["rank"] == N_GOOD - 3  # 10 good: 1 validation + 2 test held out
+    assert set(res["summary"]) == {"fit", "validation", "test"}  # nothing projected: data.select=all
+    assert res["summary"]["fit"]["count"] == res["summary"]["validation"]["count"] == res["summary"]["test"]["count"] == 1
     rows = {r["split"]: r for r in res["shapes"]}
+    rows["heldout"] = rows.pop("test")
     # a basis shape at full rank is its own R = 16 encoding: within a voxel (1/16)² of the source
     assert rows["fit"]["iou"] > 0.8 and 0 < rows["fit"]["chamfer"] < (1 / 16) ** 2, rows["fit"]
     assert rows["heldout"]["iou"] > 0.3 and 0 < rows["heldout"]["chamfer"] < 0.05, rows["heldout"]
@@ -82,7 +83,7 @@ def test_reconstruct_builds_reports_and_writes_matching_meshes(world):
         assert len(mesh.faces) > 0 and np.all(np.abs(mesh.vertices) <= 0.5 + 1e-6)
         assert Path(row["file"]).name == f"{row['id']}.obj"
     # its printed summary says the same
-    assert "[reconstruct] fit: 1/1 shapes" in first.stdout and "[reconstruct] heldout: 1/1 shapes" in first.stdout
+    assert "[reconstruct] fit: 1/1 shapes" in first.stdout and "[reconstruct] test: 1/1 shapes" in first.stdout
     world["artifact"] = res["artifact"]
 
 

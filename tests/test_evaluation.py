@@ -67,3 +67,25 @@ def test_evaluate_needs_an_input():
         evaluate(_cfg())
     with pytest.raises(FileNotFoundError, match="not a directory"):
         evaluate(_cfg(samples="/nonexistent", references="/nonexistent"))
+
+
+def test_copies_of_training_shapes_read_as_memorising(folders, tmp_path):
+    """The copy test: samples that ARE training shapes (sampled afresh) sit at the copies' novelty,
+    far below new shapes'; new chairs of the same family sit at the references' novelty."""
+    chairs_new = _folder(tmp_path / "chairs_new", "chairs", 200, 8)
+    kw = dict(references=str(folders["chairs_b"]), train=str(folders["chairs_a"]))
+    cfg = lambda **k: EvaluateConfig(n_points=2048, progress=False, device="cpu", baselines=False, **kw, **k)  # noqa: E731
+    copies = evaluate(cfg(samples=str(folders["chairs_a"]), out_dir=str(tmp_path / "copies")))
+    new = evaluate(cfg(samples=str(chairs_new), out_dir=str(tmp_path / "new")))
+    planes = evaluate(cfg(samples=str(folders["planes"]), out_dir=str(tmp_path / "planes")))
+    ref = copies["heldout_novelty_median"]
+    assert new["heldout_novelty_median"] == ref  # the same references, the same training set
+    # copies: within the sampling noise of 2048-point clouds, far below new shapes
+    assert copies["novelty_median"] < 0.15 * ref and copies["copies_novelty_median"] < 0.15 * ref
+    assert copies["novelty_verdict"]["verdict"] == "memorises"
+    assert new["novelty_verdict"]["verdict"] == "does not copy" and 0.5 < new["novelty_ratio"] < 2.0
+    assert planes["novelty_verdict"]["verdict"] == "farther than new shapes"
+    md = (tmp_path / "copies" / "metrics.md").read_text()
+    assert "Verdict: the samples sit as close to training shapes as copies do" in md
+    saved = json.loads((tmp_path / "copies" / "metrics.json").read_text())
+    assert saved["novelty_verdict"] == copies["novelty_verdict"] and saved["novelty_train_rows"] == 8

@@ -1,7 +1,7 @@
 """The named experiment configs compose, and every d they sweep fits the basis of their data.
 
 `python train.py -m experiment=ablation_d` once failed at d = 1000 after encoding and fitting:
-1000 shapes minus the 10 % held out give rank 900. These tests would have caught it.
+1000 shapes minus the held-out shapes give a rank below 1000. These tests would have caught it.
 """
 
 from __future__ import annotations
@@ -33,21 +33,25 @@ def _swept(cfg, key: str) -> list[str]:
     return [v.strip() for v in str(params[key]).split(",")] if key in params else []
 
 
-@pytest.mark.parametrize("n,frac", [(20, 0.1), (1000, 0.1), (1111, 0.1), (57, 0.25), (10, 0.0)])
-def test_bound_counts_the_fit_split(n, frac):
-    data = DataConfig(num_shapes=n, heldout_fraction=frac)
+@pytest.mark.parametrize("n,vf,tf", [(20, 0.1, 0.1), (1000, 0.1, 0.1), (1250, 0.1, 0.1), (57, 0.25, 0.1), (10, 0.0, 0.0), (33, 0.0, 0.3)])
+def test_bound_counts_the_fit_split(n, vf, tf):
+    data = DataConfig(num_shapes=n, validation_fraction=vf, test_fraction=tf)
     ids = [s.id for s in list_sources(data)]
-    assert fit_rank_bound(data, EncoderConfig()) == len(split_ids(ids, frac, data.seed)[0])
-    assert fit_rank_bound(data, EncoderConfig(max_rank=5)) == min(5, len(split_ids(ids, frac, data.seed)[0]))
-    assert fit_rank_bound(DataConfig(num_shapes=n, heldout_fraction=frac, select="random", select_n=3), EncoderConfig()) == 3
+    candidates = split_ids(ids, vf, tf, data.seed)[0]
+    assert len(candidates) == n - round(vf * n) - round(tf * n)
+    assert fit_rank_bound(data, EncoderConfig()) == len(candidates)
+    assert fit_rank_bound(data, EncoderConfig(max_rank=5)) == min(5, len(candidates))
+    assert fit_rank_bound(DataConfig(num_shapes=n, validation_fraction=vf, test_fraction=tf, select="random", select_n=3), EncoderConfig()) == 3
 
 
 def test_d_above_the_rank_is_explained():
-    data = DataConfig(num_shapes=20)  # 2 held out → at most 18
-    check_d_fits(18, data, EncoderConfig())
-    with pytest.raises(ValueError, match=r"d=19 exceeds the largest possible basis rank 18.*data.num_shapes >= 21"):
+    data = DataConfig(num_shapes=20)  # 2 validation + 2 test held out → at most 16
+    check_d_fits(16, data, EncoderConfig())
+    with pytest.raises(ValueError, match=r"d=17 exceeds the largest possible basis rank 16.*data.num_shapes >= 21"):
+        check_d_fits(17, data, EncoderConfig())
+    with pytest.raises(ValueError, match=r"d=19 exceeds.*data.num_shapes >= 23"):  # 22 still holds out 2 + 2
         check_d_fits(19, data, EncoderConfig())
-    with pytest.raises(ValueError, match=r"rank 900.*data.num_shapes >= 1111"):
+    with pytest.raises(ValueError, match=r"rank 800.*data.num_shapes >= 1250"):
         check_d_fits(1000, DataConfig(num_shapes=1000), EncoderConfig())
     with pytest.raises(ValueError, match=r"raise encoder.max_rank to >= 12"):
         check_d_fits(12, data, EncoderConfig(max_rank=10))
@@ -56,7 +60,7 @@ def test_d_above_the_rank_is_explained():
 
 
 def test_datamodule_stops_before_encoding(tmp_path):
-    dm = SpectralDataModule(d=19, data_cfg=OmegaConf.structured(DataConfig(num_shapes=20)),
+    dm = SpectralDataModule(d=17, data_cfg=OmegaConf.structured(DataConfig(num_shapes=20)),
                             encoder_cfg=OmegaConf.structured(EncoderConfig(resolution=16, workers=0)),
                             cache_dir=tmp_path, progress=False)
     with pytest.raises(ValueError, match="data.num_shapes >= 21"):

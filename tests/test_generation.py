@@ -126,13 +126,13 @@ def test_samples_are_denormalised_alpha(run):
 
 def test_interpolate_alpha_and_latent(run, tmp_path):
     art = run["art"]
-    out = run_generate(gen_cfg(run["run_dir"], mode="interpolate", interpolate_ids=["0", art.heldout_ids[1]],
+    out = run_generate(gen_cfg(run["run_dir"], mode="interpolate", interpolate_ids=["0", art.split_ids("test")[1]],
                                interpolate_steps=4, interpolate_space="alpha", out_dir=str(tmp_path / "a")))
     alpha = np.load(out / "alpha.npy")
     np.testing.assert_allclose(alpha[0], art.features[0, :8])
-    np.testing.assert_allclose(alpha[-1], art.heldout_features[1, :8])
+    np.testing.assert_allclose(alpha[-1], art.rows("test", 8)[0][1])
     res = json.loads((out / "interpolation.json").read_text())
-    assert res["endpoints"] == [art.ids[0], art.heldout_ids[1]] and len(res["meshes"]) == 4
+    assert res["endpoints"] == [art.ids[0], art.split_ids("test")[1]] and len(res["meshes"]) == 4
 
     out = run_generate(gen_cfg(run["run_dir"], mode="interpolate", interpolate_ids=[art.ids[2], "3"],
                                interpolate_steps=3, out_dir=str(tmp_path / "l"), gallery_max=0))

@@ -19,6 +19,7 @@ from spodify.viz.pictures import (
     basis_columns,
     basis_meshes,
     plot_diffusion_map,
+    projected_rows,
     tsne_perplexity,
     tsne_rows,
     write_artifact_pictures,
@@ -29,13 +30,13 @@ from spodify.encoder.store import CoefficientStore
 
 @pytest.fixture(scope="module")
 def artifact(tmp_path_factory) -> SpectralArtifact:
-    """12 shapes (chairs, airplanes, tori) at R = 16; 3 held out and projected."""
+    """12 shapes (chairs, airplanes, tori) at R = 16; 3 validation shapes, projected."""
     root = tmp_path_factory.mktemp("pic-meshes")
     for i in range(4):
         generate_shape("chairs", i, 0).export(root / f"chair_{i}.obj")
         generate_shape("airplanes", i, 0).export(root / f"plane_{i}.obj")
         trimesh.creation.torus(0.5, 0.1 + 0.03 * i, major_sections=24, minor_sections=12).export(root / f"torus_{i}.obj")
-    data = DataConfig(name="pic", source="folder", root=str(root), heldout_fraction=0.25, seed=0)
+    data = DataConfig(name="pic", source="folder", root=str(root), validation_fraction=0.25, test_fraction=0.0, seed=0)
     art = prepare_artifact(data, EncoderConfig(resolution=16, workers=0), tmp_path_factory.mktemp("pic-cache"), progress=False)
     return SpectralArtifact.load(art)
 
@@ -145,15 +146,15 @@ def test_diffusion_map_picture_from_selection_json(artifact, tmp_path):
 
 
 def test_tsne_rows_keep_every_fit_row_and_subsample_the_projected(artifact):
-    n_fit, n_proj = len(artifact.features), len(artifact.heldout_features)
+    n_fit, n_proj = len(artifact.features), len(projected_rows(artifact))
     rows, first, groups, total = tsne_rows(artifact, max_points=10_000)
     assert (first, total, len(rows)) == (n_fit, n_fit + n_proj, n_fit + n_proj)
     rows, first, groups, total = tsne_rows(artifact, max_points=n_fit + 1, seed=3)
     assert len(rows) == n_fit + 1 and first == n_fit and total == n_fit + n_proj
     np.testing.assert_array_equal(rows[:n_fit], artifact.features)
-    (idx, label, _), = groups  # this artifact projects only its held-out shapes
-    assert label.startswith("held out") and list(idx) == [0]
-    assert any(np.array_equal(rows[n_fit], p) for p in artifact.heldout_features)
+    (idx, label, _), = groups  # this artifact projects only its validation shapes
+    assert label.startswith("validation") and list(idx) == [0]
+    assert n_proj == 3 and any(np.array_equal(rows[n_fit], p) for p in artifact.rows("validation")[0])
 
 
 def test_novelty_histogram_is_drawn_by_viz_whole_or_absent(tmp_path):

@@ -21,7 +21,7 @@ warnings.filterwarnings("ignore", message=".*(LeafSpec|smaller than the logging 
 @pytest.fixture(scope="module")
 def real(tmp_path_factory):
     base = tmp_path_factory.mktemp("pipeline")
-    data = DataConfig(name="chairs", family="chairs", num_shapes=30, heldout_fraction=0.2)
+    data = DataConfig(name="chairs", family="chairs", num_shapes=30, validation_fraction=0.2, test_fraction=0.2)
     enc = EncoderConfig(resolution=24, workers=2, pictures=False)
     return SpectralArtifact.load(prepare_artifact(data, enc, base / "cache", progress=False)), base
 
@@ -35,7 +35,7 @@ def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _metrics_by_hand(run_dir, art, n_points: int, seed: int = 0) -> dict:
-    """MMD ×10³, COV %, 1-NNA % of a run's samples against the artifact's held-out source shapes."""
+    """MMD ×10³, COV %, 1-NNA % of a run's samples against the artifact's test source shapes."""
     import trimesh
 
     from spodify.config import DataConfig
@@ -43,11 +43,11 @@ def _metrics_by_hand(run_dir, art, n_points: int, seed: int = 0) -> dict:
     from spodify.pipeline.evaluate import pointclouds
 
     gen = json.loads((run_dir / "samples" / "generation.json").read_text())
-    files = gen["meshes"][: len(art.heldout_ids)]
+    files = gen["meshes"][: len(art.split_ids("test"))]
     samples = [trimesh.load(run_dir / "samples" / f, force="mesh", process=False) if f else None for f in files]
     data = DataConfig(**{k: v for k, v in art.meta["data"].items() if k in DataConfig.__dataclass_fields__})
     by_id = {s.id: s for s in list_sources(data)}
-    refs = [by_id[i].load() for i in art.heldout_ids]  # the shapes the model never fitted
+    refs = [by_id[i].load() for i in art.split_ids("test")]  # in neither the basis nor training
     S, _ = pointclouds(samples, n_points, seed, "unit_cube", "s")
     R, _ = pointclouds(refs, n_points, seed + 1_000_003, "unit_cube", "r")
     S, R = S.astype(np.float64), R.astype(np.float64)
@@ -83,9 +83,12 @@ def test_train_then_evaluate_a_run(real, monkeypatch):
     run_dir = base / "run"
     train(cfg, run_dir=run_dir)
     result = evaluate(EvaluateConfig(run_dir=str(run_dir), n_points=256, progress=False, device="cpu"))
-    assert result["num_references"] == len(art.heldout_ids) == 6
+    assert result["num_references"] == len(art.split_ids("test")) == 6 and result["split"] == "test"
+    assert result["novelty_train_rows"] == len(art.ids) == 18  # every training row (train_rows=all: fit, nothing projected here)
+    assert result["novelty_verdict"]["verdict"] in ("memorises", "partly copies", "does not copy", "farther than new shapes")
+    assert result["novelty_verdict"]["sentence"] in (run_dir / "eval" / "metrics.md").read_text()
     assert result["num_samples"] == 6
-    # the metrics against the held-out shapes, recomputed another way (brute-force Chamfer, the formulas by hand)
+    # the metrics against the test shapes, recomputed another way (brute-force Chamfer, the formulas by hand)
     ref = _metrics_by_hand(run_dir, art, n_points=256)
     assert result["mmd_cd"] == pytest.approx(ref["mmd_cd"], rel=1e-4)
     assert result["cov_cd"] == pytest.approx(ref["cov_cd"]) and result["nna_cd"] == pytest.approx(ref["nna_cd"])
@@ -125,23 +128,25 @@ def test_train_then_evaluate_a_run(real, monkeypatch):
         result["baselines"]["oracle"]["mmd_cd"])
 
 
-def test_train_rows_all_adds_the_projected_shapes_never_the_heldout(real):
+def test_train_rows_all_adds_the_projected_shapes_never_the_references(real):
     """data.select=random fits the basis on some shapes and projects the rest: train_rows=all
-    trains on those too, validation and references stay the held-out shapes."""
+    trains on those too; validation and test stay out of training and the basis."""
     from spodify.training.datamodule import SpectralDataModule
 
     _, base = real
-    data = DataConfig(name="chairs", family="chairs", num_shapes=30, heldout_fraction=0.2, select="random", select_n=10)
+    data = DataConfig(name="chairs", family="chairs", num_shapes=30, validation_fraction=0.2, test_fraction=0.2, select="random", select_n=10)
     art = SpectralArtifact.load(prepare_artifact(data, EncoderConfig(resolution=24, workers=2, pictures=False), base / "cache", progress=False))
-    assert len(art.ids) == 10 and art.num_heldout == 6 and len(art.heldout_ids) == 20
+    assert len(art.ids) == 10 and art.num_rows("projected") == 8 and art.num_rows("validation") == art.num_rows("test") == 6
     fit = SpectralDataModule(d=8, artifact_dir=art.root, on_device=False)
     every = SpectralDataModule(d=8, artifact_dir=art.root, on_device=False, train_rows="all")
     fit.setup("fit"), every.setup("fit")
-    assert fit.train_alpha.shape == (10, 8) and every.train_alpha.shape == (24, 8)
+    assert fit.train_alpha.shape == (10, 8) and every.train_alpha.shape == (18, 8)
     assert fit.val_alpha.shape == every.val_alpha.shape == (6, 8)
-    expected = np.concatenate([art.features[:, :8], art.heldout_features[6:, :8]])
+    expected = np.concatenate([art.features[:, :8], art.rows("projected", 8)[0]])
     np.testing.assert_allclose(every.normalizer.denormalize(every.train_alpha.double().numpy()), expected, rtol=1e-5, atol=1e-6)
-    assert set(art.reference_ids).isdisjoint(art.training_rows(8, include_projected=True)[1])
+    trained = set(art.training_rows(8, include_projected=True)[1])
+    assert trained.isdisjoint(art.split_ids("test")) and trained.isdisjoint(art.split_ids("validation"))
+    assert set(art.split_ids("test")).isdisjoint(art.split_ids("validation"))
     with pytest.raises(ValueError, match="train_rows"):
         SpectralDataModule(d=8, artifact_dir=art.root, train_rows="everything")
 

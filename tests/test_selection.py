@@ -247,11 +247,11 @@ def test_chamfer_matrix_is_cached_and_resumes(tmp_path, monkeypatch, families):
 def test_prepare_artifact_with_cluster_selection(family_folder, tmp_path, monkeypatch):
     cache = tmp_path / "cache"
     enc = EncoderConfig(resolution=16, workers=0)
-    data = DataConfig(name="fam", source="folder", root=str(family_folder), heldout_fraction=0.0, select="cluster", select_n=4, seed=0)
+    data = DataConfig(name="fam", source="folder", root=str(family_folder), validation_fraction=0.0, test_fraction=0.0, select="cluster", select_n=4, seed=0)
     art_dir = prepare_artifact(data, enc, cache, progress=False)
     art = SpectralArtifact.load(art_dir)
-    assert len(art.ids) == 4 and len(art.heldout_ids) == 16
-    assert art.meta["num_unselected"] == 16 and art.meta["num_heldout"] == 0
+    assert len(art.ids) == 4 and len(art.split_ids("projected")) == 16
+    assert art.meta["num_projected"] == 16 and art.meta["num_validation"] == art.meta["num_test"] == 0
     assert sorted(i.split("_")[0] for i in art.ids) == sorted(["airplane", "pedestal", "four", "torus"])
 
     rec = json.loads((art_dir / "selection.json").read_text())

@@ -17,7 +17,7 @@ R = 32
 @pytest.fixture(scope="module")
 def artifact(tmp_path_factory):
     cache = tmp_path_factory.mktemp("cache")
-    data = DataConfig(name="chairs", family="chairs", num_shapes=14, heldout_fraction=0.2)
+    data = DataConfig(name="chairs", family="chairs", num_shapes=14, validation_fraction=0.1, test_fraction=0.2)
     enc = EncoderConfig(resolution=R, workers=2)
     path = prepare_artifact(data, enc, cache, progress=False)
     return SpectralArtifact.load(path), data, enc, cache
@@ -30,8 +30,9 @@ def _X(artifact, enc, cache):
 
 def test_artifact_shapes_and_split(artifact):
     art, data, enc, cache = artifact
-    assert len(art.ids) + len(art.heldout_ids) == 14
-    assert len(art.heldout_ids) == 3 and not set(art.ids) & set(art.heldout_ids)
+    val, test = art.split_ids("validation"), art.split_ids("test")
+    assert len(art.ids) + len(val) + len(test) == 14 and art.split_ids("projected") == []
+    assert (len(val), len(test)) == (1, 3) and not set(art.ids) & set(val) and not set(art.ids) & set(test) and not set(val) & set(test)
     assert art.features.shape == (len(art.ids), art.rank)
     assert art.basis().shape == (18**3, art.rank)
     assert np.all(np.diff(art.singular_values) <= 0)
@@ -71,10 +72,12 @@ def test_projecting_a_training_mesh_gives_back_its_alpha(artifact):
     np.testing.assert_allclose(alpha[0], art.features[2], atol=1e-4 * np.abs(art.features[2]).max())
 
 
-def test_heldout_features_are_projections(artifact):
+@pytest.mark.parametrize("split", ["validation", "test"])
+def test_reference_features_are_projections(artifact, split):
     art, _, enc, cache = artifact
-    H = store_for(enc, cache).matrix(art.meta["row_keys"]["heldout"]).rows(0, len(art.heldout_ids))
-    np.testing.assert_allclose(project(H, art.basis()), art.heldout_features, rtol=1e-6, atol=1e-8)
+    keys = art.meta["row_keys"][split]
+    H = store_for(enc, cache).matrix(keys).rows(0, len(keys))
+    np.testing.assert_allclose(project(H, art.basis()), art.rows(split)[0], rtol=1e-6, atol=1e-8)
 
 
 def test_artifact_is_reused_and_keyed_by_settings(artifact):

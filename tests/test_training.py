@@ -54,7 +54,7 @@ def test_datamodule_normalises_with_training_stats(art):
     assert y.shape == (48, 12) and y.dtype == torch.float32
     torch.testing.assert_close(y.min(0).values, torch.full((12,), -3.0))
     torch.testing.assert_close(y.max(0).values, torch.full((12,), 3.0))
-    expected_val = 6 * (art.heldout_features[:, :12] - dm.normalizer.alpha_min) / (dm.normalizer.alpha_max - dm.normalizer.alpha_min) - 3
+    expected_val = 6 * (art.rows("validation", 12)[0] - dm.normalizer.alpha_min) / (dm.normalizer.alpha_max - dm.normalizer.alpha_min) - 3
     np.testing.assert_allclose(dm.val_alpha.numpy(), expected_val, rtol=1e-5, atol=1e-5)
     assert dm.sigma_data == pytest.approx(float(y.double().std()))
     assert dm.num_coefficients == 512

@@ -24,8 +24,13 @@ class DataConfig:
     root: folder / ShapeNetCore / ModelNet root for the non-procedural sources
     categories: ShapeNet synset ids or ModelNet class names to keep (empty: all)
     split: ModelNet split: train | test | all
-    heldout_fraction: share of shapes held out of the basis fit (projected, for validation)
-    select: which of the remaining shapes fit the basis: all | random | cluster
+    validation_fraction: share of the shapes held out as validation references (choosing
+      settings, training previews): in neither the basis nor training
+    test_fraction: share held out as test references (the reported tables): in neither the
+      basis nor training. Both are drawn from one seeded permutation of the shapes, validation
+      first (spodify.pipeline.prepare.split_ids)
+    select: which of the remaining (training) shapes fit the basis: all | random | cluster;
+      the rest of them are the projected split
     select_n: how many to select for random / cluster
     """
 
@@ -38,7 +43,8 @@ class DataConfig:
     categories: list[str] = field(default_factory=list)
     split: str = "all"
     max_shapes: Optional[int] = None
-    heldout_fraction: float = 0.1
+    validation_fraction: float = 0.1
+    test_fraction: float = 0.1
     select: str = "all"
     select_n: Optional[int] = None
 
@@ -395,6 +401,7 @@ BASELINE_GENERATORS = (None, *BASELINES)  # generate.py baseline=…
 INTERPOLATE_SPACES = ("latent", "alpha")
 MESH_FORMATS = ("obj", "ply", "stl", "off", "glb")
 NORMALIZATIONS = ("unit_cube", "unit_sphere")
+EVALUATE_SPLITS = ("test", "validation")  # evaluate.py split=…: the artifact's reference splits
 EMD_METHODS = ("auction", "exact", "sinkhorn")  # spodify.metrics.pairwise_emd
 MIN_RESOLUTION = 8  # below this the one-level low-pass block is a handful of voxels
 
@@ -481,7 +488,12 @@ def _check_data(c: _Checks) -> None:
     if cfg_value(c.cfg, "data.select") in ("random", "cluster"):
         c.number("data.select_n", 1, integer=True)
     c.choice("data.split", MODELNET_SPLITS)
-    c.number("data.heldout_fraction", 0.0, 1.0, hi_open=True)
+    c.number("data.validation_fraction", 0.0, 1.0, hi_open=True)
+    c.number("data.test_fraction", 0.0, 1.0, hi_open=True)
+    vf, tf = cfg_value(c.cfg, "data.validation_fraction"), cfg_value(c.cfg, "data.test_fraction")
+    if isinstance(vf, (int, float)) and isinstance(tf, (int, float)) and 0 <= vf < 1 and 0 <= tf < 1 and vf + tf >= 1.0:
+        c.problems.append(f"data.validation_fraction={vf!r} + data.test_fraction={tf!r} must stay below 1: "
+                          f"no shape would be left to fit the basis")
     c.number("data.max_shapes", 1, optional=True, integer=True)
 
 
@@ -607,6 +619,7 @@ def validate_config(cfg: Any, kind: str) -> None:
             _check_sampler(c)
     elif kind == "evaluate":
         c.choice("normalization", NORMALIZATIONS)
+        c.choice("split", EVALUATE_SPLITS)
         c.number("n_points", 1, integer=True)
         c.number("num_samples", 1, optional=True, integer=True)
         c.number("max_references", 1, optional=True, integer=True)

@@ -75,13 +75,17 @@ def make_synthetic_artifact(
     seed: int = 0,
     limiter: str = "tanh",
     resolution: int = 16,
+    n_projected: int = 0,
 ) -> SpectralArtifact:
     """Write and load a synthetic artifact at `root`. rank defaults to min(n_fit, m).
 
-    coeff_shape applies to "svd" and "random"; "shapes" uses `resolution` (R) instead.
+    Splits: n_fit fit rows, n_projected projected rows, and n_heldout rows in EACH of the
+    validation and the test split (ids "fit_00000", "projected_…", "validation_…", "test_…";
+    "table_…" for basis="shapes"). coeff_shape applies to "svd" and "random"; "shapes" uses
+    `resolution` (R) instead.
     """
     if basis == "shapes":
-        return _shapes_artifact(Path(root), n_fit, n_heldout, resolution, rank, seed, limiter)
+        return _shapes_artifact(Path(root), n_fit, n_heldout, resolution, rank, seed, limiter, n_projected)
     rng = np.random.default_rng(seed)
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
@@ -89,31 +93,42 @@ def make_synthetic_artifact(
     r = min(n_fit, m) if rank is None else int(rank)
     meta = {"coeff_shape": list(coeff_shape), "limiter": limiter, "synthetic": basis, "seed": seed, "max_rank": r}
     ids = [f"fit_{i:05d}" for i in range(n_fit)]
-    heldout_ids = [f"heldout_{i:05d}" for i in range(n_heldout)]
+    sizes = {"projected": n_projected, "validation": n_heldout, "test": n_heldout}
+    split_ids = {name: [f"{name}_{i:05d}" for i in range(k)] for name, k in sizes.items()}
+    n_other = sum(sizes.values())
     if basis == "svd":
         k = min(r, n_fit)
         spectrum = np.geomspace(10.0, 0.05, k)
-        Z = rng.standard_normal((n_fit + n_heldout, k)) * spectrum
+        Z = rng.standard_normal((n_fit + n_other, k)) * spectrum
         W, _ = np.linalg.qr(rng.standard_normal((m, k)))
         X = Z @ W.T + 0.3 * np.sin(np.arange(m) / 7.0)  # a shared mean field, like the limiter's offset
         fit = fit_spectral_basis(X[:n_fit], max_rank=r, progress=False)
-        heldout = project(X[n_fit:], fit.basis)
-        return save_artifact(root, fit, ids, meta, heldout_features=heldout, heldout_ids=heldout_ids)
+        return save_artifact(root, fit, ids, meta, _split_rows(project(X[n_fit:], fit.basis), split_ids))
     if basis != "random":
         raise ValueError(f"basis must be 'svd', 'shapes' or 'random', got {basis!r}")
     sigma = np.geomspace(100.0, 0.1, r)
     U, _ = np.linalg.qr(rng.standard_normal((n_fit, r)))
     features = U * sigma
-    heldout = rng.standard_normal((n_heldout, r)) * sigma / np.sqrt(n_fit)
+    others = rng.standard_normal((n_other, r)) * sigma / np.sqrt(n_fit)
     V = np.lib.format.open_memmap(root / "basis.npy", mode="w+", dtype=np.float32, shape=(m, r))
     _orthonormal(m, r, rng, V)
     V.flush()
     fit = SpectralBasis(features=features, singular_values=sigma, basis=np.load(root / "basis.npy", mmap_mode="r"))
     del V
-    return save_artifact(root, fit, ids, meta, heldout_features=heldout, heldout_ids=heldout_ids)
+    return save_artifact(root, fit, ids, meta, _split_rows(others, split_ids))
 
 
-def _shapes_artifact(root: Path, n_fit: int, n_heldout: int, R: int, rank: int | None, seed: int, limiter: str) -> SpectralArtifact:
+def _split_rows(alpha: np.ndarray, split_ids: dict[str, list[str]]) -> dict[str, tuple[np.ndarray, list[str]]]:
+    """Consecutive rows of alpha for each split of split_ids, in its order."""
+    out, start = {}, 0
+    for name, lst in split_ids.items():
+        out[name] = (alpha[start : start + len(lst)], lst)
+        start += len(lst)
+    return out
+
+
+def _shapes_artifact(root: Path, n_fit: int, n_heldout: int, R: int, rank: int | None, seed: int, limiter: str,
+                     n_projected: int = 0) -> SpectralArtifact:
     from spodify.encoder.limiter import apply_limiter
     from spodify.encoder.wavelet import dwt_lowpass, lowpass_shape
 
@@ -121,15 +136,18 @@ def _shapes_artifact(root: Path, n_fit: int, n_heldout: int, R: int, rank: int |
     settings = {"resolution": R, "pad": 0.05, "limiter": limiter, "tanh_scale": 1.0, "clip_value": 0.1,
                 "wavelet": "coif1", "wavelet_mode": "symmetric", "version": 1}
     shape = lowpass_shape(R, "coif1", "symmetric")
+    n_other = n_projected + 2 * n_heldout
     rows = [dwt_lowpass(apply_limiter(_table_sdf(R, rng), limiter), "coif1", "symmetric").reshape(-1)
-            for _ in range(n_fit + n_heldout)]
+            for _ in range(n_fit + n_other)]
     X = np.stack(rows).astype(np.float64)
     fit = fit_spectral_basis(X[:n_fit], max_rank=rank, progress=False)
     meta = {"coeff_shape": list(shape), "limiter": limiter, "resolution": R, "row_settings": settings,
             "synthetic": "shapes", "seed": seed, "max_rank": rank}
     ids = [f"table_{i:05d}" for i in range(n_fit)]
-    heldout_ids = [f"table_{i:05d}" for i in range(n_fit, n_fit + n_heldout)]
-    return save_artifact(root, fit, ids, meta, heldout_features=project(X[n_fit:], fit.basis), heldout_ids=heldout_ids)
+    names = [f"table_{i:05d}" for i in range(n_fit, n_fit + n_other)]
+    split_ids = {"projected": names[:n_projected], "validation": names[n_projected : n_projected + n_heldout],
+                 "test": names[n_projected + n_heldout :]}
+    return save_artifact(root, fit, ids, meta, _split_rows(project(X[n_fit:], fit.basis), split_ids))
 
 
 __all__ = ["make_synthetic_artifact"]

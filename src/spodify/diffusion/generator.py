@@ -167,6 +167,25 @@ class Generator:
         """The run's training config (empty for a generator built by hand)."""
         return self.info.get("config") or {}
 
+    def weights_digest(self) -> str:
+        """sha256 (hex, 16 chars) of everything sampling reads besides the latents and sampler
+        settings: every tensor of the network and the guide (names, shapes, dtypes, bytes), the α
+        statistics and σ_data. Two generators with the same digest sample the same α."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for tag, net in (("net", self.net), ("guide", self.guide)):
+            if net is None:
+                continue
+            for name, t in sorted(net.state_dict().items()):
+                t = t.detach().cpu().contiguous()
+                h.update(f"{tag}.{name}:{tuple(t.shape)}:{t.dtype}".encode())
+                h.update(t.view(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        for arr in (self.normalizer.alpha_min, self.normalizer.alpha_max):
+            h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+        h.update(repr(self.sigma_data).encode())
+        return h.hexdigest()[:16]
+
     @property
     def trains_on_projected(self) -> bool:
         """train_rows=all: the run also trained on the unselected shapes projected onto the basis."""

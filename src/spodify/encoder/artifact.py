@@ -1,13 +1,25 @@
 """The spectral artifact: the SVD of a coefficient store, on disk, no pickle anywhere.
 
+Rows come in four named splits (docs/encoder.md, "Splits"):
+
+  fit         the shapes the basis is fitted on: α = U Σ (trained on)
+  projected   shapes encoded and projected onto the basis, α = C V (trained on with
+              train_rows=all; never in the basis)
+  validation  references for choosing settings and for training previews: α = C V,
+              in neither the basis nor training
+  test        references for the reported tables, scored once per configuration: α = C V,
+              in neither the basis nor training
+
 Layout (a directory):
-  features.npy          (n_fit, r) float64    α = U Σ of the basis-fitting shapes
-  heldout_features.npy  (n_ho, r) float64     α = C V of shapes held out of the fit
-  singular_values.npy   (r,) float64          descending
-  basis.npy             (m, r) float32        V, orthonormal columns (memory-mapped on load)
-  ids.json              {"fit": [...], "heldout": [...]}
-  meta.json             encoder settings, coefficient shape, library versions, hashes
-  content_hash.txt      written last: a directory without it is an interrupted write
+  features.npy             (n_fit, r) float64   α of the fit split
+  projected_features.npy   (n_proj, r) float64  α of the projected split
+  validation_features.npy  (n_val, r) float64   α of the validation split
+  test_features.npy        (n_test, r) float64  α of the test split
+  singular_values.npy      (r,) float64         descending
+  basis.npy                (m, r) float32       V, orthonormal columns (memory-mapped on load)
+  ids.json                 {"fit": [...], "projected": [...], "validation": [...], "test": [...]}
+  meta.json                encoder settings, coefficient shape, library versions, hashes
+  content_hash.txt         written last: a directory without it is an interrupted write
 """
 
 from __future__ import annotations
@@ -17,14 +29,28 @@ import json
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from spodify.encoder.basis import SpectralBasis
 from spodify.io import atomic_save_npy, atomic_write_json, atomic_write_text
 
-ARTIFACT_FILES = ("features.npy", "heldout_features.npy", "singular_values.npy", "basis.npy", "ids.json", "meta.json")
+SPLITS = ("fit", "projected", "validation", "test")
+"""The artifact's row splits, in the order their rows are listed."""
+REFERENCE_SPLITS = ("validation", "test")
+"""The splits a generator may be scored against: in neither the basis nor training."""
+SPLIT_FILES = {
+    "fit": "features.npy",
+    "projected": "projected_features.npy",
+    "validation": "validation_features.npy",
+    "test": "test_features.npy",
+}
+ARTIFACT_FILES = (*SPLIT_FILES.values(), "singular_values.npy", "basis.npy", "ids.json", "meta.json")
+
+
+class ArtifactFormatError(ValueError):
+    """An artifact directory written in a layout this version does not read."""
 
 
 def artifact_content_hash(root: str | Path) -> str:
@@ -35,7 +61,9 @@ def artifact_content_hash(root: str | Path) -> str:
     """
     root = Path(root)
     h = hashlib.sha256()
-    for name in ("features.npy", "heldout_features.npy", "singular_values.npy", "ids.json", "meta.json"):
+    for name in ARTIFACT_FILES:
+        if name == "basis.npy":
+            continue
         h.update(name.encode())
         h.update((root / name).read_bytes())
     V = np.load(root / "basis.npy", mmap_mode="r")
@@ -47,15 +75,20 @@ def artifact_content_hash(root: str | Path) -> str:
 
 @dataclass
 class SpectralArtifact:
-    """A spectral artifact loaded from disk. The basis stays memory-mapped."""
+    """A spectral artifact loaded from disk. The basis stays memory-mapped.
+
+    ``features`` / ``ids`` are the fit split (α = U Σ); the other splits' α (projected
+    onto the basis, α = C V) and ids are in ``split_features`` / ``split_ids_`` and read
+    through :meth:`rows` and :meth:`split_ids`.
+    """
 
     root: Path
     features: np.ndarray
-    heldout_features: np.ndarray
     singular_values: np.ndarray
     ids: list[str]
-    heldout_ids: list[str]
     meta: dict
+    split_features: dict[str, np.ndarray] = field(default_factory=dict)
+    split_ids_: dict[str, list[str]] = field(default_factory=dict)
     _basis: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -85,26 +118,38 @@ class SpectralArtifact:
             )
         return int(d)
 
-    @property
-    def num_heldout(self) -> int:
-        """Shapes held out of everything (validation, evaluation references): the first
-        ``num_heldout`` of ``heldout_ids``; the rest are unselected shapes (projected, not fitted)."""
-        return int(self.meta.get("num_heldout", len(self.heldout_ids)))
+    @staticmethod
+    def _check_split(split: str) -> str:
+        if split not in SPLITS:
+            raise ValueError(f"unknown split {split!r}; the artifact's splits are {', '.join(SPLITS)}")
+        return split
 
-    @property
-    def reference_ids(self) -> list[str]:
-        """The held-out shapes only: what a generator is scored against."""
-        return self.heldout_ids[: self.num_heldout]
+    def split_ids(self, split: str) -> list[str]:
+        """The ids of one split (fit, projected, validation, test), in row order."""
+        if self._check_split(split) == "fit":
+            return list(self.ids)
+        return list(self.split_ids_.get(split, []))
+
+    def rows(self, split: str, d: int | None = None) -> tuple[np.ndarray, list[str]]:
+        """α (n, d) and ids of one split; d=None: every column (the rank)."""
+        d = self.rank if d is None else self.check_d(d)
+        if self._check_split(split) == "fit":
+            return self.features[:, :d], list(self.ids)
+        alpha = self.split_features.get(split, np.zeros((0, self.rank)))
+        return alpha[:, :d], self.split_ids(split)
 
     def training_rows(self, d: int, include_projected: bool = False) -> tuple[np.ndarray, list[str]]:
-        """α (n, d) and ids of the shapes a model trains on: the basis's fit shapes, plus with
-        ``include_projected`` the unselected shapes projected onto it (α = C V_d), never the held-out."""
-        d = self.check_d(d)
-        alpha, ids = self.features[:, :d], list(self.ids)
-        if include_projected and len(self.heldout_ids) > self.num_heldout:
-            alpha = np.concatenate([alpha, self.heldout_features[self.num_heldout :, :d]])
-            ids += self.heldout_ids[self.num_heldout :]
+        """α (n, d) and ids of the shapes a model trains on: the fit split, plus with
+        ``include_projected`` the projected split (α = C V_d); never a validation or test row."""
+        alpha, ids = self.rows("fit", d)
+        if include_projected:
+            p_alpha, p_ids = self.rows("projected", d)
+            if len(p_ids):
+                alpha, ids = np.concatenate([alpha, p_alpha]), ids + p_ids
         return alpha, ids
+
+    def num_rows(self, split: str) -> int:
+        return len(self.split_ids(split))
 
     @property
     def content_hash(self) -> str:
@@ -113,6 +158,12 @@ class SpectralArtifact:
     @classmethod
     def load(cls, root: str | Path) -> "SpectralArtifact":
         root = Path(root)
+        if (root / "heldout_features.npy").exists() and not (root / "test_features.npy").exists():
+            raise ArtifactFormatError(
+                f"{root} is a spectral artifact from before the named splits (fit / projected / validation / "
+                f"test; it has one heldout_features.npy): rebuild it (delete the directory and rerun, or let "
+                f"train.py build a new one from the same data and encoder settings)"
+            )
         missing = [n for n in ARTIFACT_FILES if not (root / n).exists()]
         if missing:
             raise FileNotFoundError(f"{root} is not a complete spectral artifact: missing {', '.join(missing)}")
@@ -121,14 +172,15 @@ class SpectralArtifact:
         hash_file = root / "content_hash.txt"
         if hash_file.exists():
             meta["content_hash"] = hash_file.read_text().strip()
+        other = [s for s in SPLITS if s != "fit"]
         return cls(
             root=root,
-            features=np.load(root / "features.npy"),
-            heldout_features=np.load(root / "heldout_features.npy"),
+            features=np.load(root / SPLIT_FILES["fit"]),
             singular_values=np.load(root / "singular_values.npy"),
             ids=list(ids["fit"]),
-            heldout_ids=list(ids["heldout"]),
             meta=meta,
+            split_features={s: np.load(root / SPLIT_FILES[s]) for s in other},
+            split_ids_={s: list(ids.get(s, [])) for s in other},
         )
 
 
@@ -137,28 +189,45 @@ def save_artifact(
     basis: SpectralBasis,
     ids: Sequence[str],
     meta: dict,
-    heldout_features: np.ndarray | None = None,
-    heldout_ids: Sequence[str] = (),
+    splits: Mapping[str, tuple[np.ndarray, Sequence[str]]] | None = None,
 ) -> SpectralArtifact:
     """Write an artifact directory. The basis may already live at root/basis.npy (memmap).
 
-    Files are written atomically one by one and `content_hash.txt` last, so a
-    directory without it is an interrupted write and is never loaded as valid.
+    ids: the fit split's ids (rows of ``basis.features``); splits: ``{"projected" |
+    "validation" | "test": (α (n, r), ids)}`` for the rows projected onto the basis
+    (a missing split is written empty). Files are written atomically one by one and
+    `content_hash.txt` last, so a directory without it is an interrupted write and is
+    never loaded as valid.
     """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     (root / "content_hash.txt").unlink(missing_ok=True)
     r = basis.singular_values.shape[0]
-    if heldout_features is None:
-        heldout_features = np.zeros((0, r))
+    splits = dict(splits or {})
+    unknown = sorted(set(splits) - set(SPLITS[1:]))
+    if unknown:
+        raise ValueError(f"save_artifact: unknown splits {unknown}; the projected splits are {', '.join(SPLITS[1:])}")
     basis_path = root / "basis.npy"
     on_disk = isinstance(basis.basis, np.memmap) and Path(basis.basis.filename).resolve() == basis_path.resolve()
     if not on_disk:
         atomic_save_npy(basis_path, np.asarray(basis.basis, dtype=np.float32))
-    atomic_save_npy(root / "features.npy", np.asarray(basis.features, dtype=np.float64))
-    atomic_save_npy(root / "heldout_features.npy", np.asarray(heldout_features, dtype=np.float64))
+    atomic_save_npy(root / SPLIT_FILES["fit"], np.asarray(basis.features, dtype=np.float64))
+    id_lists: dict[str, list[str]] = {"fit": list(ids)}
+    for split in SPLITS[1:]:
+        alpha, split_ids = splits.get(split, (np.zeros((0, r)), []))
+        alpha = np.asarray(alpha, dtype=np.float64).reshape(-1, r)
+        if len(alpha) != len(split_ids):
+            raise ValueError(f"save_artifact: split {split} has {len(alpha)} rows of α but {len(split_ids)} ids")
+        atomic_save_npy(root / SPLIT_FILES[split], alpha)
+        id_lists[split] = list(split_ids)
+    seen: dict[str, str] = {}
+    for split, lst in id_lists.items():
+        for i in lst:
+            if i in seen:
+                raise ValueError(f"save_artifact: shape {i!r} is in both the {seen[i]} and the {split} split")
+            seen[i] = split
     atomic_save_npy(root / "singular_values.npy", np.asarray(basis.singular_values, dtype=np.float64))
-    atomic_write_json(root / "ids.json", {"fit": list(ids), "heldout": list(heldout_ids)})
+    atomic_write_json(root / "ids.json", id_lists)
     atomic_write_json(root / "meta.json", meta)
     digest = artifact_content_hash(root)
     atomic_write_text(root / "content_hash.txt", digest)  # concurrent builders: a temporary name each

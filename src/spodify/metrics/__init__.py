@@ -8,6 +8,7 @@
 * :mod:`.pointclouds`: area-uniform surface sampling and unit-cube / unit-sphere
   normalisation.
 * :mod:`.mesh_quality`: connected components, watertightness, floaters.
+* :mod:`.memorization`: the novelty verdict (memorises / partly copies / does not copy).
 """
 
 from .chamfer import CloudIndex, chamfer_distance, cloud_index, nearest_chamfer, pairwise_chamfer, pairwise_emd
@@ -21,6 +22,7 @@ from .generation import (
     occupancy_grid,
     one_nn_accuracy,
 )
+from .memorization import novelty_verdict
 from .mesh_quality import mesh_components, mesh_quality
 from .pointclouds import meshes_to_pointclouds, normalize_unit_cube, normalize_unit_sphere, sample_surface
 
@@ -40,6 +42,7 @@ __all__ = [
     "occupancy_grid",
     "one_nn_accuracy",
     "mesh_components",
+    "novelty_verdict",
     "mesh_quality",
     "meshes_to_pointclouds",
     "normalize_unit_cube",

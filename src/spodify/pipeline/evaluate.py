@@ -6,21 +6,27 @@ COV (%), 1-NNA (%, 50 ideal) and JSD (28³ grid) between generated and reference
 shapes; plus shape novelty (each sample's CD to its nearest training shape), mesh
 quality of the samples, and the efficiency columns read from the run's own logs.
 
-References for a run are the shapes the model never fitted: the artifact's held-out
-(and unselected) shapes, loaded from their sources. Training shapes (for novelty)
-are the artifact's fit shapes.
+References for a run are one of the artifact's reference splits, loaded from their
+sources: `split=test` (the default: the shapes the tables report) or `split=validation`
+(the shapes settings are chosen on); neither is in the basis or in training. Novelty
+searches every training row of the run (fit, and projected with train_rows=all) by
+default, and reads the samples' distances against two reference points: the oracle's
+(training shapes decoded: what copies score) and the references' own (new shapes from
+the same distribution); `spodify.metrics.novelty_verdict` puts that in one sentence.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any, Callable, Iterator, Optional, Sequence
 
 import numpy as np
 import trimesh
@@ -28,10 +34,11 @@ import yaml
 from tqdm.auto import tqdm
 
 from spodify.data.meshio import MESH_SUFFIXES, MeshError, load_mesh
-from spodify.io import atomic_write_json, atomic_write_text
+from spodify.io import atomic_save_npy, atomic_write_json, atomic_write_text
 
 METRIC_COLUMNS = ("mmd_cd", "cov_cd", "nna_cd", "jsd")
-QUALITY_COLUMNS = (*METRIC_COLUMNS, "novelty_median", "heldout_novelty_median", "single_component", "watertight", "mean_components", "with_floaters")
+QUALITY_COLUMNS = (*METRIC_COLUMNS, "novelty_median", "novelty_ratio", "single_component", "watertight", "mean_components", "with_floaters")
+REFERENCE_SPLITS = ("test", "validation")
 HEADERS = {
     "mmd_cd": "MMD-CD ×10³ ↓",
     "cov_cd": "COV-CD % ↑",
@@ -39,7 +46,8 @@ HEADERS = {
     "jsd": "JSD ↓",
     "generator": "generator",
     "novelty_median": "novelty median CD",
-    "heldout_novelty_median": "held-out novelty median CD",
+    "novelty_ratio": "novelty ÷ references'",
+    "heldout_novelty_median": "references' novelty median CD",
     "single_component": "single component %",
     "watertight": "watertight %",
     "mean_components": "components (mean)",
@@ -59,8 +67,11 @@ class EvaluateConfig:
     the exact EMD and at most emd_eps, in length units, above it) | exact (scipy's optimal
     assignment) | sinkhorn (point-cloud-utils, biased low, comparison only); emd_eps: the
     auction's final epsilon (> 0); see spodify.metrics.pairwise_emd;
-    novelty_train: training shapes that shape novelty searches (None: all of them, the paper's
-    protocol; N: the first N; 0: no novelty, which saves the largest Chamfer matrix in a sweep);
+    split: the references, one of the artifact's reference splits: test (the default, for the
+    tables) | validation (for choosing settings); every table and metrics.json say which;
+    novelty_train: training rows that shape novelty searches (None: every one, fit and projected
+    alike, the paper's protocol; N: the first N, fit rows first — not the protocol, and
+    metrics.json's `novelty_train_rows` says so; 0: no novelty);
     baselines: with run_dir, also score the oracle (training shapes decoded through the same
     basis) and a Gaussian fitted to the training α on the same references (spodify.baselines);
     chamfer_threads: CPU threads of the Chamfer engine (None: all CPUs of this process);
@@ -79,6 +90,7 @@ class EvaluateConfig:
     out_dir: Optional[str] = None
     num_samples: Optional[int] = None
     max_references: Optional[int] = None
+    split: str = "test"
     novelty_train: Optional[int] = None
     baselines: bool = True
     chamfer_threads: Optional[int] = None
@@ -129,51 +141,86 @@ def pointclouds(meshes: Sequence[trimesh.Trimesh | None], n_points: int, seed: i
     return clouds.astype(np.float32), keep
 
 
+class StageTimer:
+    """Wall seconds per named stage of an evaluation (`with timer("metrics"): ...`), summed per name."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+
+
 def evaluate_sets(
     samples: Sequence[trimesh.Trimesh | None],
-    references: Sequence[trimesh.Trimesh],
+    references: Sequence[trimesh.Trimesh] | None,
     out_dir: str | Path,
     train: Sequence[trimesh.Trimesh] | None = None,
     cfg: EvaluateConfig | None = None,
     extra: dict[str, Any] | None = None,
+    *,
+    ref_pc: np.ndarray | None = None,
+    train_pc: np.ndarray | None = None,
+    train_mesh: Callable[[int], trimesh.Trimesh] | None = None,
+    timer: StageTimer | None = None,
 ) -> dict[str, Any]:
-    """All metrics between two mesh sets; writes metrics.{json,csv,md} and plots to out_dir."""
+    """All metrics between two mesh sets; writes metrics.{json,csv,md} and plots to out_dir.
+
+    ref_pc / train_pc: the references' / training shapes' clouds (K, P, 3) when already
+    sampled (then `references` / `train` may be None); train_mesh(i): the i-th training mesh,
+    for the novelty picture (default: train[i]). Stage times go to `timer` and to
+    metrics.json's `stage_seconds`.
+    """
     from spodify.metrics import generation_metrics, mesh_quality, novelty
 
     cfg = cfg or EvaluateConfig()
+    timer = timer or StageTimer()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     device = None if cfg.device == "auto" else cfg.device
     t0 = time.perf_counter()
-    quality = mesh_quality(list(samples))
-    s_pc, s_keep = pointclouds(samples, cfg.n_points, cfg.seed, cfg.normalization, "points: samples")
-    r_pc, _ = pointclouds(references, cfg.n_points, cfg.seed + 1_000_003, cfg.normalization, "points: references")
+    with timer("point clouds"):
+        quality = mesh_quality(list(samples))
+        s_pc, s_keep = pointclouds(samples, cfg.n_points, cfg.seed, cfg.normalization, "points: samples")
+        if ref_pc is None:
+            ref_pc, _ = pointclouds(references or [], cfg.n_points, cfg.seed + 1_000_003, cfg.normalization, "points: references")
+        if train_pc is None and train is not None and len(train):
+            train_pc, _ = pointclouds(train, cfg.n_points, cfg.seed + 2_000_003, cfg.normalization, "points: training")
     if len(s_pc) == 0:
         raise ValueError("every generated shape is empty: nothing to evaluate")
     chamfer = dict(threads=cfg.chamfer_threads, resume_dir=Path(cfg.cache_dir) / "chamfer")
-    gm = generation_metrics(s_pc, r_pc, device=device, progress=cfg.progress, emd=cfg.emd, emd_method=cfg.emd_method,
-                            emd_eps=float(cfg.emd_eps), **chamfer)
+    with timer("metrics"):
+        gm = generation_metrics(s_pc, ref_pc, device=device, progress=cfg.progress, emd=cfg.emd, emd_method=cfg.emd_method,
+                                emd_eps=float(cfg.emd_eps), **chamfer)
     result: dict[str, Any] = {k: gm[k] for k in gm if not isinstance(gm[k], np.ndarray)}
     result.update({k: quality[k] for k in ("single_component", "watertight", "mean_components", "with_floaters", "n_empty")})
     result["num_samples"] = len(samples)
-    result["num_references"] = len(references)
-    if train is not None and len(train):
-        t_pc, _ = pointclouds(train, cfg.n_points, cfg.seed + 2_000_003, cfg.normalization, "points: training")
-        nov = novelty(s_pc, t_pc, device=device, progress=cfg.progress, **chamfer)
-        d = nov["distances"]
-        result.update({"novelty_median": float(np.median(d)), "novelty_mean": float(np.mean(d)), "novelty_min": float(np.min(d))})
-        # the same distances for the held-out real shapes: a generator that copies sits left of
-        # them, one that breaks shapes far right
-        d_ref = novelty(r_pc, t_pc, device=device, progress=cfg.progress, **chamfer)["distances"]
-        result["heldout_novelty_median"] = float(np.median(d_ref))
-        result["novelty_ratio"] = result["novelty_median"] / result["heldout_novelty_median"] if result["heldout_novelty_median"] > 0 else float("nan")
-        _novelty_picture(d, d_ref, out_dir / "novelty.png")
-        _novelty_pairs(samples, train, s_keep, nov, out_dir / "novelty_pairs.png")
+    result["num_references"] = int(len(ref_pc))
+    result["novelty_train_rows"] = 0 if train_pc is None else int(len(train_pc))
+    if train_pc is not None and len(train_pc):
+        with timer("novelty"):
+            nov = novelty(s_pc, train_pc, device=device, progress=cfg.progress, **chamfer)
+            d = nov["distances"]
+            result.update({"novelty_median": float(np.median(d)), "novelty_mean": float(np.mean(d)), "novelty_min": float(np.min(d))})
+            # the same distances for the references: a generator that copies sits left of them,
+            # one that breaks shapes far right (cached by content: searched once per reference set)
+            d_ref = novelty(ref_pc, train_pc, device=device, progress=cfg.progress, **chamfer)["distances"]
+            result["heldout_novelty_median"] = float(np.median(d_ref))
+            result["novelty_ratio"] = result["novelty_median"] / result["heldout_novelty_median"] if result["heldout_novelty_median"] > 0 else float("nan")
+        with timer("pictures"):
+            _novelty_picture(d, d_ref, out_dir / "novelty.png")
+            _novelty_pairs(samples, train_mesh or (lambda i: train[i]), s_keep, nov, out_dir / "novelty_pairs.png")
         atomic_write_json(out_dir / "novelty.json", {"distances": d.tolist(), "nearest_train": nov["indices"].tolist(), "heldout_distances": d_ref.tolist()})
     result["protocol"] = {"n_points": cfg.n_points, "normalization": cfg.normalization, "seed": cfg.seed, "chamfer": "PointFlow (squared NN distances, both ways, summed)"}
     result["seconds"] = time.perf_counter() - t0
     if extra:
         result.update(extra)
+    result["stage_seconds"] = dict(timer.seconds)
     atomic_write_json(out_dir / "metrics.json", result)
     write_table([result], out_dir / "metrics", columns=[c for c in QUALITY_COLUMNS if c in result])
     return result
@@ -189,14 +236,14 @@ def _novelty_picture(distances: np.ndarray, heldout_distances: np.ndarray, path:
         print(f"[evaluate] no novelty histogram: {type(exc).__name__}: {exc}")
 
 
-def _novelty_pairs(samples, train, s_keep, nov, path: Path, k: int = 4) -> None:
-    """The k most and k least novel samples beside their nearest training shape."""
+def _novelty_pairs(samples, train_mesh, s_keep, nov, path: Path, k: int = 4) -> None:
+    """The k most and k least novel samples beside their nearest training shape (train_mesh(i): the i-th)."""
     from spodify.viz.render import render_pairs
 
     d = nov["distances"]
     order = np.argsort(d)
     picks = list(order[:k]) + list(order[-k:][::-1]) if len(order) > 2 * k else list(order)
-    pairs = [(samples[s_keep[i]], train[int(nov["indices"][i])]) for i in picks]
+    pairs = [(samples[s_keep[i]], train_mesh(int(nov["indices"][i]))) for i in picks]
     titles = [(f"sample {s_keep[i]} (CD {d[i]:.2e})", "nearest training shape") for i in picks]
     try:
         render_pairs(pairs, path, titles=[t for pair in titles for t in pair])
@@ -210,14 +257,17 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def write_table(rows: list[dict], stem: Path, columns: Sequence[str], keys: Sequence[str] = ()) -> str:
-    """rows → <stem>.md and <stem>.csv (columns: keys first, then metrics); returns the Markdown."""
+def write_table(rows: list[dict], stem: Path, columns: Sequence[str], keys: Sequence[str] = (), caption: str = "") -> str:
+    """rows → <stem>.md and <stem>.csv (columns: keys first, then metrics); returns the Markdown.
+    caption: lines printed under the Markdown table (the CSV holds the rows only)."""
     cols = list(keys) + [c for c in columns]
     md = io.StringIO()
     md.write("| " + " | ".join(HEADERS.get(c, c) for c in cols) + " |\n")
     md.write("|" + "---|" * len(cols) + "\n")
     for r in rows:
         md.write("| " + " | ".join(_fmt(r.get(c, "")) for c in cols) + " |\n")
+    if caption:
+        md.write("\n" + caption.rstrip() + "\n")
     text = md.getvalue()
     atomic_write_text(stem.with_suffix(".md"), text)
     buf = io.StringIO()
@@ -266,7 +316,22 @@ def evaluate_folders(cfg: EvaluateConfig) -> dict[str, Any]:
     _, refs = load_mesh_folder(cfg.references, cfg.max_references)
     train = load_mesh_folder(cfg.train)[1] if cfg.train else None
     out = Path(cfg.out_dir or Path(cfg.samples).parent / "eval")
-    result = evaluate_sets(samples, refs, out, train, cfg, {"samples": str(cfg.samples), "references": str(cfg.references)})
+    timer = StageTimer()
+    result = evaluate_sets(samples, refs, out, train, cfg, {"samples": str(cfg.samples), "references": str(cfg.references)}, timer=timer)
+    if train and "novelty_median" in result:
+        from spodify.metrics import novelty, novelty_verdict
+
+        with timer("novelty"):  # no basis, no oracle: the training meshes sampled afresh are the copies
+            t_pc, _ = pointclouds(train, cfg.n_points, cfg.seed + 2_000_003, cfg.normalization, "points: training")
+            c_pc, _ = pointclouds(train[: len(samples)], cfg.n_points, cfg.seed + 3_000_003, cfg.normalization, "points: copies")
+            d_copy = novelty(c_pc, t_pc, progress=cfg.progress, threads=cfg.chamfer_threads, resume_dir=Path(cfg.cache_dir) / "chamfer")
+        result["copies_novelty_median"] = float(np.median(d_copy["distances"]))
+        result["novelty_verdict"] = novelty_verdict(result["novelty_median"], result["heldout_novelty_median"],
+                                                    result["copies_novelty_median"])
+        result["stage_seconds"] = dict(timer.seconds)
+        atomic_write_json(out / "metrics.json", result)
+        write_table([result], out / "metrics", columns=[c for c in QUALITY_COLUMNS if c in result],
+                    caption=f"Verdict: {result['novelty_verdict']['sentence']}")
     _print(out)
     return result
 
@@ -306,81 +371,200 @@ def evaluate_sweep(cfg: EvaluateConfig, evaluate_run) -> list[dict]:
     return rows
 
 
-def _source_meshes(artifact_meta: dict, ids: Sequence[str], desc: str) -> list[trimesh.Trimesh]:
-    """The source meshes of artifact shape ids (procedural or files), in the given order."""
+def _source_meshes(artifact_meta: dict, ids: Sequence[str], desc: str, progress: bool = True) -> list[trimesh.Trimesh | None]:
+    """The source meshes of artifact shape ids (procedural or files), in the given order; None
+    (reported) where a source is gone or unreadable."""
     from spodify.config import DataConfig
     from spodify.data.sources import list_sources
 
     data = DataConfig(**{k: v for k, v in artifact_meta["data"].items() if k in DataConfig.__dataclass_fields__})
     by_id = {s.id: s for s in list_sources(data)}
-    out = []
-    for i in tqdm(ids, desc=desc, unit="mesh"):
+    out: list[trimesh.Trimesh | None] = []
+    for i in tqdm(ids, desc=desc, unit="mesh", disable=not progress):
         try:
             out.append(by_id[i].load())
         except (KeyError, MeshError) as exc:
-            print(f"[evaluate] reference {i} unavailable: {exc}")
+            print(f"[evaluate] {desc}: shape {i} unavailable: {exc}")
+            out.append(None)
     return out
 
 
-def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
-    """run_dir=<training run>: sample (or reuse samples), score against shapes the model never fitted."""
-    from spodify.pipeline.generate import find_checkpoint, generate_samples, load_model
+POINTCLOUD_CACHE_VERSION = 1  # bump when pointclouds() could give other clouds for the same inputs
 
-    run_dir = Path(cfg.run_dir)
-    generator, artifact = load_model(find_checkpoint(run_dir), cfg.device)
-    generator.set_guidance(getattr(cfg, "guidance", None), getattr(cfg, "guidance_interval", None))
-    held_out = artifact.reference_ids  # never the unselected (projected) shapes: a model may train on those
-    ref_ids = held_out[: cfg.max_references] if cfg.max_references else held_out
-    if not ref_ids:
-        raise ValueError(f"the artifact {artifact.root} has no held-out shapes: train with data.heldout_fraction > 0 to evaluate")
-    n = cfg.num_samples or len(ref_ids)
-    sample_dir = run_dir / "samples"
+
+def _row_keys(artifact) -> dict[str, str]:
+    """Shape id → its store key (encoder settings + source content) for every split of the artifact."""
+    keys: dict[str, str] = {}
+    for split, lst in (artifact.meta.get("row_keys") or {}).items():
+        ids = artifact.split_ids(split) if split in ("fit", "projected", "validation", "test") else []
+        keys.update(zip(ids, lst))
+    return keys
+
+
+def artifact_clouds(artifact, ids: Sequence[str], cfg: EvaluateConfig, seed: int, desc: str) -> tuple[np.ndarray, list[int]]:
+    """Clouds (K, P, 3) of the source meshes of artifact shape ids, sampled as `pointclouds` does
+    (mesh i with seed + i), and the indices into `ids` that have one; cached by content.
+
+    The cache file (<cache_dir>/pointclouds/<key>.npy, its ids beside it in <key>.json, written
+    last) is keyed by every shape's store key (encoder settings + source content; the artifact's
+    content hash and the id for an artifact without row keys), n_points, seed and normalization,
+    so a second evaluation of the same artifact reuses it and a changed shape never does.
+    """
+    keys = _row_keys(artifact)
+    record = {"v": POINTCLOUD_CACHE_VERSION, "n_points": int(cfg.n_points), "seed": int(seed), "normalization": cfg.normalization,
+              "shapes": [keys.get(i) or f"{artifact.content_hash}:{i}" for i in ids]}
+    digest = hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:24]
+    root = Path(cfg.cache_dir) / "pointclouds"
+    npy, index = root / f"{digest}.npy", root / f"{digest}.json"
+    if index.exists() and npy.exists():
+        kept = json.loads(index.read_text())["kept"]
+        clouds = np.load(npy)
+        if clouds.shape == (len(kept), cfg.n_points, 3):
+            return clouds, list(kept)
+    meshes = _source_meshes(artifact.meta, ids, desc, cfg.progress)
+    clouds, kept = pointclouds(meshes, cfg.n_points, seed, cfg.normalization, f"points: {desc}")
+    atomic_save_npy(npy, clouds)
+    atomic_write_json(index, {"kept": list(kept), "num_ids": len(ids)})  # last: the pair is complete
+    return clouds, list(kept)
+
+
+def _samples_for(generator, artifact, sample_dir: Path, n: int, cfg: EvaluateConfig) -> dict:
+    """generation.json of the run's samples, drawn again unless what made them (`samples_key`:
+    weights, count, seed, sampler settings, guidance) is what this evaluation asks for."""
+    from spodify.pipeline.generate import generate_samples, samples_key
+
     gen_path = sample_dir / "generation.json"
     gen = json.loads(gen_path.read_text()) if gen_path.exists() else {}
-    if cfg.regenerate or gen.get("num_samples", 0) < n or "meshes" not in gen or float(gen.get("guidance", 1.0)) != generator.guidance \
-            or tuple(float(v) for v in gen.get("guidance_interval", (0.0, "inf"))) != generator.guidance_interval:  # JSON keeps inf as "inf"
-        gen = generate_samples(generator, artifact, sample_dir, num_samples=n, seed=cfg.seed, sampler=dict(generator.sampler), progress=cfg.progress)
-    files = gen["meshes"][:n]
-    samples = [trimesh.load(sample_dir / f, force="mesh", process=False) if f else None for f in files]
-    refs = _source_meshes(artifact.meta, ref_ids, "references")
-    train_alpha, train_ids = artifact.training_rows(generator.d, include_projected=generator.trains_on_projected)
-    n_train = len(train_ids) if cfg.novelty_train is None else int(cfg.novelty_train)
-    train = _source_meshes(artifact.meta, train_ids[:n_train], "training shapes") if n_train > 0 else None
-    extra = {"run_dir": str(run_dir), "d": generator.d, "guidance": generator.guidance, "guidance_interval": list(generator.guidance_interval), "artifact": str(artifact.root), **efficiency_row(run_dir, artifact.meta, generator.d)}
+    key = samples_key(generator, n, 64, cfg.seed, dict(generator.sampler))
+    if cfg.regenerate or gen.get("samples_key") != key or "meshes" not in gen:
+        if gen:
+            print(f"[evaluate] {sample_dir}: its samples were made otherwise (samples_key {gen.get('samples_key')} != {key}): sampling again")
+        gen = generate_samples(generator, artifact, sample_dir, num_samples=n, batch_size=64, seed=cfg.seed,
+                               sampler=dict(generator.sampler), progress=cfg.progress)
+    return gen
+
+
+def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
+    """run_dir=<training run>: sample (or reuse samples made the same way), score against one
+    reference split (cfg.split), with the oracle and Gaussian rows and novelty against every
+    training row; writes <run>/eval/metrics.{json,md,csv}, efficiency.*, pictures."""
+    from spodify.metrics import novelty, novelty_verdict
+    from spodify.pipeline.generate import find_checkpoint, load_model
+
+    timer = StageTimer()
+    run_dir = Path(cfg.run_dir)
+    with timer("load"):
+        generator, artifact = load_model(find_checkpoint(run_dir), cfg.device)
+        generator.set_guidance(getattr(cfg, "guidance", None), getattr(cfg, "guidance_interval", None))
+    split_ids = artifact.split_ids(cfg.split)  # never a fit or projected row: a model trains on those
+    ref_ids = split_ids[: cfg.max_references] if cfg.max_references else split_ids
+    if not ref_ids:
+        raise ValueError(f"the artifact {artifact.root} has no {cfg.split} shapes: build it with data.{cfg.split}_fraction > 0 to evaluate")
+    n = cfg.num_samples or len(ref_ids)
+    sample_dir = run_dir / "samples"
+    with timer("sampling"):
+        gen = _samples_for(generator, artifact, sample_dir, n, cfg)
+        files = gen["meshes"][:n]
+        samples = [trimesh.load(sample_dir / f, force="mesh", process=False) if f else None for f in files]
+    with timer("point clouds"):
+        ref_pc, _ = artifact_clouds(artifact, ref_ids, cfg, cfg.seed + 1_000_003, f"{cfg.split} references")
+        train_alpha, train_ids = artifact.training_rows(generator.d, include_projected=generator.trains_on_projected)
+        n_train = len(train_ids) if cfg.novelty_train is None else min(int(cfg.novelty_train), len(train_ids))
+        train_pc, train_kept = artifact_clouds(artifact, train_ids[:n_train], cfg, cfg.seed + 2_000_003, "training shapes") \
+            if n_train > 0 else (None, [])
+    train_mesh = _lazy_meshes(artifact, [train_ids[i] for i in train_kept])
+    extra = {"run_dir": str(run_dir), "split": cfg.split, "d": generator.d, "guidance": generator.guidance,
+             "guidance_interval": list(generator.guidance_interval), "samples_key": gen.get("samples_key"),
+             "novelty_train_of": len(train_ids), "artifact": str(artifact.root), **efficiency_row(run_dir, artifact.meta, generator.d)}
     out = Path(cfg.out_dir or run_dir / "eval")
-    result = evaluate_sets(samples, refs, out, train, cfg, {"generator": "model", **extra})
+    result = evaluate_sets(samples, None, out, None, cfg, {"generator": "model", **extra}, ref_pc=ref_pc, train_pc=train_pc,
+                           train_mesh=train_mesh, timer=timer)
+    rows = [result]
+    if train_pc is not None and len(train_pc):
+        with timer("novelty"):  # copies: training shapes sampled afresh, the floor of the novelty scale
+            copy_ids = [train_ids[i] for i in train_kept[: min(n, len(train_kept))]]
+            copy_pc, _ = artifact_clouds(artifact, copy_ids, cfg, cfg.seed + 3_000_003, "copies of training shapes")
+            device = None if cfg.device == "auto" else cfg.device
+            d_copy = novelty(copy_pc, train_pc, device=device, progress=cfg.progress, threads=cfg.chamfer_threads,
+                             resume_dir=Path(cfg.cache_dir) / "chamfer")["distances"]
+            result["copies_novelty_median"] = float(np.median(d_copy))
     if cfg.baselines:
-        result["baselines"] = evaluate_baselines(artifact, train_alpha, refs, train, len(samples), out, cfg)
-        rows = [result, *result["baselines"].values()]
-        write_table(rows, out / "metrics", columns=[c for c in QUALITY_COLUMNS if c in result], keys=["generator"])
-        atomic_write_json(out / "metrics.json", result)
+        with timer("baselines"):
+            result["baselines"] = evaluate_baselines(artifact, train_alpha, ref_pc, train_pc, len(samples), out, cfg, train_mesh)
+        rows += list(result["baselines"].values())
+    if "novelty_median" in result:
+        oracle = (result.get("baselines") or {}).get("oracle", {})
+        copy = oracle.get("novelty_median", result.get("copies_novelty_median"))
+        result["novelty_verdict"] = novelty_verdict(result["novelty_median"], result["heldout_novelty_median"], copy,
+                                                    copy_label="the oracle's" if "novelty_median" in oracle else "copies'")
+    result["stage_seconds"] = dict(timer.seconds)
+    result["seconds"] = float(sum(timer.seconds.values()))
+    write_table(rows, out / "metrics", columns=[c for c in QUALITY_COLUMNS if c in result], keys=["generator"],
+                caption=_caption(result))
+    atomic_write_json(out / "metrics.json", result)
     eff = {k: extra[k] for k in ("representation_dim", "compression_rate", "train_peak_memory_mb", "it_per_s", "train_duration_s", "inference_s_per_object")}
     write_table([eff], out / "efficiency", columns=list(eff))
     _print(out)
     print((out / "efficiency.md").read_text())
+    print("[evaluate] seconds per stage: " + ", ".join(f"{k} {v:.1f}" for k, v in timer.seconds.items()) + f"; total {result['seconds']:.1f}")
     return result
 
 
-def evaluate_baselines(artifact, train_alpha: np.ndarray, refs, train, n: int, out: Path, cfg: EvaluateConfig) -> dict[str, dict]:
+def _caption(result: dict) -> str:
+    """The lines under a run's table: which references, how many training rows novelty searched, the verdict."""
+    lines = [f"References: the {result.get('split', '?')} split ({result.get('num_references')} shapes, in neither the basis "
+             f"nor training); {result.get('num_samples')} samples per generator."]
+    if result.get("novelty_train_rows"):
+        of = result.get("novelty_train_of", result["novelty_train_rows"])
+        cut = "" if result["novelty_train_rows"] == of else f" of {of} (a cut: not the protocol)"
+        lines.append(f"Novelty: each sample's Chamfer distance to its nearest of {result['novelty_train_rows']} training shapes{cut}; "
+                     f"novelty ÷ references' is its median over the references' own median.")
+    verdict = result.get("novelty_verdict")
+    if verdict:
+        lines.append(f"Verdict: {verdict['sentence']}")
+    return "\n".join(lines)
+
+
+def _lazy_meshes(artifact, ids: Sequence[str]) -> Callable[[int], trimesh.Trimesh]:
+    """mesh(i): the source mesh of ids[i], loaded on first use (the novelty picture needs eight)."""
+    cache: dict[int, trimesh.Trimesh] = {}
+
+    def mesh(i: int) -> trimesh.Trimesh:
+        if i not in cache:
+            got = _source_meshes(artifact.meta, [ids[i]], "training shape", progress=False)[0]
+            cache[i] = got if got is not None else trimesh.Trimesh()
+        return cache[i]
+
+    return mesh
+
+
+def evaluate_baselines(artifact, train_alpha: np.ndarray, ref_pc: np.ndarray, train_pc: np.ndarray | None, n: int, out: Path,
+                       cfg: EvaluateConfig, train_mesh: Callable[[int], trimesh.Trimesh] | None = None) -> dict[str, dict]:
     """The oracle and the Gaussian-α baseline (spodify.baselines), n shapes each, decoded through the
-    run's basis and scored against the same references; each writes <out>/baselines/<name>/."""
+    run's basis and scored against the same reference clouds; each writes <out>/baselines/<name>/."""
     from spodify.baselines import BASELINES, baseline_alpha
     from spodify.encoder.decode import decode_features
 
     rows = {}
     for kind in BASELINES:
         # the runs of a λ sweep share artifact, d and references: score each baseline once per process
-        key = (kind, artifact.content_hash, train_alpha.shape, float(train_alpha.sum()), n, cfg.seed, cfg.n_points,
-               cfg.normalization, len(refs), 0 if train is None else len(train))
+        key = (kind, artifact.content_hash, _digest(train_alpha), n, cfg.seed, cfg.n_points, cfg.normalization, cfg.split,
+               _digest(ref_pc), 0 if train_pc is None else _digest(train_pc), cfg.emd, cfg.emd_method, float(cfg.emd_eps))
         if key not in _BASELINE_ROWS:
             alpha = baseline_alpha(kind, train_alpha, n, seed=cfg.seed)
             meshes = decode_features(alpha, artifact, progress=cfg.progress)
-            r = evaluate_sets(meshes, refs, out / "baselines" / kind, train, cfg, {"generator": kind, "d": int(train_alpha.shape[1])})
+            r = evaluate_sets(meshes, None, out / "baselines" / kind, None, cfg,
+                              {"generator": kind, "split": cfg.split, "d": int(train_alpha.shape[1])},
+                              ref_pc=ref_pc, train_pc=train_pc, train_mesh=train_mesh)
             _BASELINE_ROWS[key] = {k: v for k, v in r.items() if k != "protocol"}
         else:
             atomic_write_json(out / "baselines" / kind / "metrics.json", _BASELINE_ROWS[key])
         rows[kind] = _BASELINE_ROWS[key]
     return rows
+
+
+def _digest(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a).tobytes() + repr((a.shape, str(a.dtype))).encode()).hexdigest()[:16]
 
 
 _BASELINE_ROWS: dict[tuple, dict] = {}

@@ -25,7 +25,7 @@ import torch
 
 from spodify.data.meshio import save_mesh
 from spodify.io import atomic_write_json
-from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.artifact import SPLITS, SpectralArtifact
 from spodify.diffusion.generator import Generator, check_artifact_hash, last_checkpoint, sampler_kwargs
 
 
@@ -118,12 +118,16 @@ def generate_samples(
     decode: bool = True,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Sample α with the EMA network, decode, write meshes + gallery + generation.json; returns the JSON."""
+    """Sample α with the EMA network, decode, write meshes + gallery + generation.json; returns the JSON.
+
+    generation.json's `samples_key` (`samples_key`) names what made the samples, so a reader can
+    tell whether they are the ones it would draw (evaluate.py regenerates when it differs)."""
     from tqdm.auto import tqdm
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     kw = sampler_kwargs(sampler or {})
+    key = samples_key(generator, num_samples, batch_size, seed, kw)
     g = torch.Generator().manual_seed(int(seed))
     latents = torch.randn(num_samples, generator.d, generator=g)  # on the CPU: the same samples on any device
     chunks = []
@@ -137,6 +141,8 @@ def generate_samples(
     t_sample = time.perf_counter() - t0
     alpha = np.concatenate(chunks) if chunks else np.zeros((0, generator.d))
     result: dict[str, Any] = {
+        "samples_key": key,
+        "weights_digest": generator.weights_digest(),
         "num_samples": int(num_samples),
         "batch_size": int(batch_size),
         "seed": int(seed),
@@ -148,6 +154,26 @@ def generate_samples(
         "sampling_seconds_per_object": t_sample / max(1, num_samples),
     }
     return write_samples(alpha, artifact, out_dir, result, mesh_format, gallery_max, decode, progress)
+
+
+def samples_key(generator: Generator, num_samples: int, batch_size: int, seed: int, sampler: Optional[dict] = None) -> str:
+    """sha256 (hex, 16 chars) of what makes a set of samples: the generator's weights and α statistics
+    (`Generator.weights_digest`), the count, batch size and seed of the latents, every sampler setting
+    (the run's defaults with `sampler` over them) and the guidance weight and σ interval."""
+    import hashlib
+    import json
+
+    settings = dict(generator.sampler, **sampler_kwargs(sampler or {}))
+    record = {
+        "weights": generator.weights_digest(),
+        "num_samples": int(num_samples),
+        "batch_size": int(batch_size),
+        "seed": int(seed),
+        "sampler": {k: float(v) for k, v in sorted(settings.items())},
+        "guidance": float(generator.guidance),
+        "guidance_interval": [float(v) for v in generator.guidance_interval],
+    }
+    return hashlib.sha256(json.dumps(record, sort_keys=True, allow_nan=True).encode()).hexdigest()[:16]
 
 
 def write_samples(
@@ -216,12 +242,12 @@ def generate_baseline(cfg) -> Path:
 
 
 def resolve_shape(artifact: SpectralArtifact, key: str | int) -> tuple[str, np.ndarray]:
-    """A shape's (id, α (r,)) by id (fit or held-out) or by integer index into the fit shapes."""
+    """A shape's (id, α (r,)) by id (of any split) or by integer index into the fit shapes."""
     key = str(key)
-    if key in artifact.ids:
-        return key, artifact.features[artifact.ids.index(key)]
-    if key in artifact.heldout_ids:
-        return key, artifact.heldout_features[artifact.heldout_ids.index(key)]
+    for split in SPLITS:
+        alpha, ids = artifact.rows(split)
+        if key in ids:
+            return key, alpha[ids.index(key)]
     if key.lstrip("-").isdigit():
         i = int(key)
         if -len(artifact.ids) <= i < len(artifact.ids):

@@ -1,7 +1,9 @@
 """The encoder over a data set: sources → coefficient store → (selection) → SVD → spectral artifact.
 
     sources ─► encode_mesh each (spodify.encoder.encode; parallel processes or Dask tasks) ─► store rows
-    store rows of the fit shapes ─► SVD ─► artifact (α = UΣ, σ, V); held-out shapes ─► α = C V
+    shapes ─► split_ids: training candidates, validation, test (one seeded permutation)
+    training candidates ─► select_fit_ids: fit | projected
+    store rows of the fit split ─► SVD ─► artifact (α = UΣ, σ, V); projected, validation, test ─► α = C V
     then diagnostics, pictures (spodify.viz) and report.json beside the artifact
 
 Entry points:
@@ -34,7 +36,7 @@ from spodify.config import as_dict, cfg_value
 from spodify.data.meshio import MeshError
 from spodify.data.procedural import ProceduralError
 from spodify.data.sources import ShapeSource, list_sources
-from spodify.encoder.artifact import SpectralArtifact, artifact_is_complete, save_artifact
+from spodify.encoder.artifact import SPLITS, SpectralArtifact, artifact_is_complete, save_artifact
 from spodify.encoder.basis import column_blocks, fit_spectral_basis, project
 from spodify.encoder.encode import encode_mesh, store_for
 from spodify.encoder.store import CoefficientStore
@@ -187,17 +189,33 @@ def report_artifact_left_out(artifact: SpectralArtifact) -> str:
     """`report_left_out` for an existing artifact, from the failures its build recorded in meta.json."""
     meta = artifact.meta
     failures = meta.get("failures", [])
-    total = sum(int(meta.get(k, 0)) for k in ("num_fit", "num_heldout", "num_unselected")) + len(failures)
+    total = sum(int(meta.get(f"num_{s}", 0)) for s in SPLITS) + len(failures)
     return report_left_out(failures, total, f"artifact {artifact.root}")
 
 
-def split_ids(ids: Sequence[str], heldout_fraction: float, seed: int) -> tuple[list[str], list[str]]:
-    """Deterministic (fit candidates, held out) split of ids; order follows `ids`."""
-    if not 0.0 <= heldout_fraction < 1.0:
-        raise ValueError(f"data.heldout_fraction must lie in [0, 1), got {heldout_fraction}")
-    n_ho = int(round(heldout_fraction * len(ids)))
-    ho = set(np.asarray(ids, dtype=object)[np.random.default_rng(seed).permutation(len(ids))[:n_ho]].tolist())
-    return [i for i in ids if i not in ho], [i for i in ids if i in ho]
+def held_out_counts(n: int, validation_fraction: float, test_fraction: float) -> tuple[int, int]:
+    """(validation, test) sizes for n shapes: round(fraction · n) each."""
+    for name, f in (("data.validation_fraction", validation_fraction), ("data.test_fraction", test_fraction)):
+        if not 0.0 <= f < 1.0:
+            raise ValueError(f"{name} must lie in [0, 1), got {f}")
+    if validation_fraction + test_fraction >= 1.0:
+        raise ValueError(f"data.validation_fraction + data.test_fraction must stay below 1, got {validation_fraction} + {test_fraction}")
+    return int(round(validation_fraction * n)), int(round(test_fraction * n))
+
+
+def split_ids(ids: Sequence[str], validation_fraction: float, test_fraction: float, seed: int) -> tuple[list[str], list[str], list[str]]:
+    """Deterministic (training candidates, validation, test) split of ids; each keeps the order of `ids`.
+
+    One permutation of rng(seed): its first round(validation_fraction · n) entries are the
+    validation split, the next round(test_fraction · n) the test split, the rest the training
+    candidates (the fit and projected splits). The validation split is therefore the set that
+    `heldout_fraction` held out before the named splits (same fraction, same seed).
+    """
+    n_val, n_test = held_out_counts(len(ids), validation_fraction, test_fraction)
+    perm = np.random.default_rng(seed).permutation(len(ids))
+    arr = np.asarray(ids, dtype=object)
+    val, test = set(arr[perm[:n_val]].tolist()), set(arr[perm[n_val : n_val + n_test]].tolist())
+    return [i for i in ids if i not in val and i not in test], [i for i in ids if i in val], [i for i in ids if i in test]
 
 
 def select_fit_ids(candidates: list[str], data_cfg, store: CoefficientStore, keys: dict[str, str], art_dir: Path | None = None) -> list[str]:
@@ -289,11 +307,11 @@ def fit_rank_bound(data_cfg, encoder_cfg) -> int:
     """The largest basis rank a data + encoder config can give, known before anything is encoded.
 
     rank ≤ min(shapes that fit the basis, encoder.max_rank), where the fit shapes are the
-    sources minus the held-out split (`split_ids`), or data.select_n of them. Meshes that
+    sources minus the validation and test splits (`split_ids`), or data.select_n of them. Meshes that
     fail to encode (or duplicates) only lower it; `SpectralDataModule.setup` checks the real rank.
     """
     n = len(list_sources(data_cfg))
-    n_fit = n - int(round(data_cfg.heldout_fraction * n))
+    n_fit = n - sum(held_out_counts(n, data_cfg.validation_fraction, data_cfg.test_fraction))
     if data_cfg.select != "all" and data_cfg.select_n:
         n_fit = min(n_fit, int(data_cfg.select_n))
     return max(0, min(n_fit, int(encoder_cfg.max_rank)))
@@ -305,18 +323,20 @@ def check_d_fits(d: int, data_cfg, encoder_cfg) -> None:
     if int(d) <= bound:
         return
     n = len(list_sources(data_cfg))
-    why = f"data '{data_cfg.name}' has {n} shapes; data.heldout_fraction={data_cfg.heldout_fraction} holds out {int(round(data_cfg.heldout_fraction * n))}"
+    vf, tf = data_cfg.validation_fraction, data_cfg.test_fraction
+    why = (f"data '{data_cfg.name}' has {n} shapes; data.validation_fraction={vf} and data.test_fraction={tf} "
+           f"hold out {sum(held_out_counts(n, vf, tf))}")
     if int(d) > int(encoder_cfg.max_rank):
         fix = f"raise encoder.max_rank to >= {d}"
     elif data_cfg.select != "all" and data_cfg.select_n and int(data_cfg.select_n) < d:
         fix = f"raise data.select_n to >= {d}"
     elif data_cfg.source == "procedural":
         need = int(d)
-        while need - int(round(data_cfg.heldout_fraction * need)) < int(d):
+        while need - sum(held_out_counts(need, vf, tf)) < int(d):
             need += 1
         fix = f"set data.num_shapes >= {need}"
     else:
-        fix = "add meshes or lower data.heldout_fraction"
+        fix = "add meshes or lower data.validation_fraction / data.test_fraction"
     raise ValueError(
         f"d={d} exceeds the largest possible basis rank {bound}: {why}, the basis is fitted on the rest "
         f"(encoder.max_rank={encoder_cfg.max_rank}). Choose d <= {bound}, or {fix}."
@@ -362,40 +382,47 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
     report_left_out(report.failures, len(sources), f"data '{data_cfg.name}'")
     if not ok:
         raise RuntimeError(f"no shape of data '{data_cfg.name}' could be encoded; first failures: {report.failures[:3]}")
-    candidates, heldout = split_ids(ok, data_cfg.heldout_fraction, data_cfg.seed)
-    art_dir = artifact_dir_for(cache_dir, data_cfg, encoder_cfg, store.settings, [report.keys[i] for i in candidates],
-                               [report.keys[i] for i in heldout])
+    candidates, validation, test = split_ids(ok, data_cfg.validation_fraction, data_cfg.test_fraction, data_cfg.seed)
+    art_dir = artifact_dir_for(cache_dir, data_cfg, encoder_cfg, store.settings, {
+        "candidates": [report.keys[i] for i in candidates],
+        "validation": [report.keys[i] for i in validation],
+        "test": [report.keys[i] for i in test],
+    })
     if artifact_is_complete(art_dir):
         return art_dir
     art_dir.mkdir(parents=True, exist_ok=True)
 
     fit_ids = select_fit_ids(candidates, data_cfg, store, report.keys, art_dir)
     chosen = set(fit_ids)
-    projected_ids = heldout + [c for c in candidates if c not in chosen]  # held out first, then unselected
+    split_of = {"fit": fit_ids, "projected": [c for c in candidates if c not in chosen], "validation": validation, "test": test}
     X = store.matrix([report.keys[i] for i in fit_ids])
     t0 = time.perf_counter()
     client = lazy.get()
     basis = _fit_basis(X, store, encoder_cfg.max_rank, art_dir / "basis.npy", client, progress)
     svd_seconds = time.perf_counter() - t0
-    projected_alpha = _project_rows(store, [report.keys[i] for i in projected_ids], basis, art_dir / "basis.npy", client, progress)
+    splits = {
+        name: (_project_rows(store, [report.keys[i] for i in split_of[name]], basis, art_dir / "basis.npy", client, progress), split_of[name])
+        for name in SPLITS[1:]
+    }
 
-    meta = _artifact_meta(data_cfg, encoder_cfg, store, report, ok, fit_ids, len(heldout), projected_ids)
+    meta = _artifact_meta(data_cfg, encoder_cfg, store, report, ok, split_of)
     meta["svd_seconds"], meta["encode_seconds"] = svd_seconds, report.seconds
     meta["created"], meta["versions"] = datetime.now(timezone.utc).isoformat(timespec="seconds"), _library_versions()
-    artifact = save_artifact(art_dir, basis, fit_ids, meta, projected_alpha, projected_ids)
+    artifact = save_artifact(art_dir, basis, fit_ids, meta, splits)
     _write_reports(artifact, X, encoder_cfg, report, progress)
     return art_dir
 
 
-def artifact_dir_for(cache_dir: Path, data_cfg, encoder_cfg, settings: dict, candidate_keys: list[str], heldout_keys: list[str]) -> Path:
+def artifact_dir_for(cache_dir: Path, data_cfg, encoder_cfg, settings: dict, split_keys: dict[str, list[str]]) -> Path:
     """<cache>/artifacts/<data>-R<res>-<hash>: the hash covers the row settings, the rank cap, the
-    selection rule and the rows of both splits, so a changed input never reuses a directory."""
+    selection rule and the store keys of every split (`split_keys`: training candidates,
+    validation, test), so a changed input never reuses a directory."""
     base_key = {
+        "layout": "named-splits",
         "settings": settings,
         "max_rank": encoder_cfg.max_rank,
         "select": [data_cfg.select, data_cfg.select_n, data_cfg.seed],
-        "candidates": candidate_keys,
-        "heldout": heldout_keys,
+        **{name: list(keys) for name, keys in sorted(split_keys.items())},
     }
     art_key = hashlib.sha256(json.dumps(base_key, sort_keys=True).encode()).hexdigest()[:12]
     return cache_dir / "artifacts" / f"{data_cfg.name}-R{settings['resolution']}-{art_key}"
@@ -411,7 +438,7 @@ def _fit_basis(X, store: CoefficientStore, max_rank: int, basis_out: Path, clien
 
 
 def _project_rows(store: CoefficientStore, keys: list[str], basis, basis_path: Path, client, progress: bool) -> np.ndarray:
-    """α = C V of the rows that did not fit the basis, in blocks of rows (50k ShapeNet rows at R = 256 are 440 GB)."""
+    """α = C V of rows that did not fit the basis (one split), in blocks of rows (50k ShapeNet rows at R = 256 are 440 GB)."""
     if not keys:
         return np.zeros((0, basis.singular_values.shape[0]))
     H = store.matrix(keys)
@@ -422,9 +449,9 @@ def _project_rows(store: CoefficientStore, keys: list[str], basis, basis_path: P
     return np.concatenate([project(H.rows(a, b), basis.basis) for a, b in column_blocks(H.shape[0], 256)])
 
 
-def _artifact_meta(data_cfg, encoder_cfg, store: CoefficientStore, report: EncodeReport, ok: list[str], fit_ids: list[str],
-                   num_heldout: int, projected_ids: list[str]) -> dict:
-    """meta.json's record of what built the artifact: configs, row settings, splits, row keys, failures."""
+def _artifact_meta(data_cfg, encoder_cfg, store: CoefficientStore, report: EncodeReport, ok: list[str],
+                   split_of: dict[str, list[str]]) -> dict:
+    """meta.json's record of what built the artifact: configs, row settings, splits (sizes, row keys), failures."""
     settings = store.settings
     return {
         "data": {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in as_dict(data_cfg).items()},
@@ -434,11 +461,9 @@ def _artifact_meta(data_cfg, encoder_cfg, store: CoefficientStore, report: Encod
         "resolution": settings["resolution"],
         "limiter": settings["limiter"],
         "max_rank": encoder_cfg.max_rank,
-        "num_fit": len(fit_ids),
-        "num_heldout": num_heldout,
-        "num_unselected": len(projected_ids) - num_heldout,
+        **{f"num_{name}": len(split_of[name]) for name in SPLITS},
         "store": str(store.root),
-        "row_keys": {"fit": [report.keys[i] for i in fit_ids], "heldout": [report.keys[i] for i in projected_ids]},
+        "row_keys": {name: [report.keys[i] for i in split_of[name]] for name in SPLITS},
         "data_hash": hashlib.sha256("".join(report.keys[i] for i in ok).encode()).hexdigest()[:16],
         "failures": report.failures,
     }

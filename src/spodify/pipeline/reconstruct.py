@@ -29,7 +29,7 @@ from spodify.encoder.encode import encode_mesh
 from spodify.pipeline.prepare import prepare_artifact
 from spodify.encoder.normalize import normalization_transform
 from spodify.encoder.sdf import winding_number
-from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.artifact import SPLITS, SpectralArtifact
 from spodify.encoder.basis import project
 from spodify.metrics.chamfer import chamfer_distance
 from spodify.io import atomic_write_json
@@ -128,11 +128,11 @@ def run_reconstruct(cfg) -> Path:
         rows = reconstruct_sources(_input_sources(cfg.inputs), artifact, d, out_dir, split="inputs", mesh_format=fmt, n_points=n_points)
     else:
         by_id = {s.id: s for s in list_sources(cfg.data)}
-        fit_alpha = dict(zip(artifact.ids, artifact.features))
-        ho_alpha = dict(zip(artifact.heldout_ids, artifact.heldout_features))
         k = cfg.get("max_shapes") if hasattr(cfg, "get") else getattr(cfg, "max_shapes", None)
-        rows = reconstruct_sources([by_id[i] for i in artifact.ids[:k]], artifact, d, out_dir, fit_alpha, "fit", fmt, n_points)
-        rows += reconstruct_sources([by_id[i] for i in artifact.heldout_ids[:k]], artifact, d, out_dir, ho_alpha, "heldout", fmt, n_points)
+        rows = []
+        for split in SPLITS:  # fit: α = UΣ; the others projected, α = C V
+            alpha, ids = artifact.rows(split)
+            rows += reconstruct_sources([by_id[i] for i in ids[:k]], artifact, d, out_dir, dict(zip(ids, alpha)), split, fmt, n_points)
     splits = sorted({r["split"] for r in rows})
     result = {
         "artifact": str(art_dir),

@@ -109,13 +109,14 @@ class PreviewCallback(pl.Callback):
             writer.add_image("preview/samples", image, global_step=step, dataformats="HWC")
 
     def _references(self, dm) -> Optional[np.ndarray]:
-        """Point clouds of (up to num_references) held-out shapes decoded from their α, cached."""
+        """Point clouds of (up to num_references) validation shapes decoded from their α, cached
+        (the fit shapes when the artifact has no validation split)."""
         if self._refs is None:
             from spodify.encoder.decode import decode_features
             from spodify.metrics.pointclouds import meshes_to_pointclouds
 
             art = dm.artifact
-            ho = art.heldout_features[: self.num_references, : dm.d]
+            ho = art.rows("validation", dm.d)[0][: self.num_references]
             if ho.shape[0] == 0:
                 ho = art.features[: self.num_references, : dm.d]
             refs = [m for m in decode_features(ho, art, progress=False) if m is not None and len(m.faces) > 0]

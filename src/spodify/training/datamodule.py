@@ -180,8 +180,8 @@ class SpectralDataModule(pl.LightningDataModule):
         alpha, _ = self.artifact.training_rows(self.d, include_projected=self.train_rows == "all")
         self.normalizer = AlphaNormalizer.fit(alpha, kind=self.alpha_normalization)
         train = torch.as_tensor(self.normalizer.normalize(alpha), dtype=torch.float32)
-        held_out = self.artifact.heldout_features[: self.artifact.num_heldout, : self.d]  # never a training row
-        val = torch.as_tensor(self.normalizer.normalize(held_out), dtype=torch.float32)
+        validation, _ = self.artifact.rows("validation", self.d)  # in neither the basis nor training
+        val = torch.as_tensor(self.normalizer.normalize(validation), dtype=torch.float32)
         self.sigma_data = float(train.double().std())
         device = self._device()
         self.train_alpha = train.to(device) if self.on_device else train

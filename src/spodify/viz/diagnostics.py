@@ -63,14 +63,15 @@ def write_diagnostics(artifact: SpectralArtifact, X, progress: bool = True, linf
     rows = np.linspace(0, X.shape[0] - 1, k).round().astype(int)
     read = lambda a, b: X.columns(a, b)[rows]  # noqa: E731
     linf = linf_errors(artifact.features[rows], artifact.basis(), read, ds)
-    # held-out rows: ‖C − C V_d V_dᵀ‖² = ‖C‖² − ‖α_d‖² (orthonormal V)
-    ho = artifact.heldout_features
+    # rows outside the basis (projected, validation, test): ‖C − C V_d V_dᵀ‖² = ‖C‖² − ‖α_d‖² (orthonormal V)
+    outside = [s for s in ("projected", "validation", "test") if artifact.num_rows(s)]
+    ho = np.concatenate([artifact.rows(s)[0] for s in outside]) if outside else np.zeros((0, r))
     ho_norms = None
     if len(ho):
         from spodify.encoder.store import CoefficientStore
 
         store = CoefficientStore(artifact.meta["store"], artifact.meta["row_settings"])
-        H = store.matrix(artifact.meta["row_keys"]["heldout"])
+        H = store.matrix([k for s in outside for k in artifact.meta["row_keys"][s]])
         ho_norms = H.squared_norms()
     with atomic_path(root / "reconstruction_error.csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)

@@ -181,15 +181,22 @@ def alpha_pca(fit: np.ndarray, projected: np.ndarray, n_components: int = 2):
     return pca.transform(fit), (pca.transform(proj) if len(proj) else np.zeros((0, c))), pca.explained_variance_ratio_
 
 
+PROJECTED_GROUPS = (("projected", "o"), ("validation", "^"), ("test", "v"))
+
+
+def projected_rows(artifact: SpectralArtifact) -> np.ndarray:
+    """α of every row outside the basis (projected, validation, test splits, in that order)."""
+    return np.concatenate([artifact.rows(s)[0] for s, _ in PROJECTED_GROUPS])
+
+
 def _projected_groups(artifact: SpectralArtifact) -> list[tuple[slice, str, str]]:
-    """(rows of heldout_features, label, marker): held out first, then unselected."""
-    n_ho = int(artifact.meta.get("num_heldout", len(artifact.heldout_ids)))
-    n_all = len(artifact.heldout_features)
-    groups = []
-    if n_ho:
-        groups.append((slice(0, n_ho), f"held out, projected α = C V ({n_ho})", "^"))
-    if n_all > n_ho:
-        groups.append((slice(n_ho, n_all), f"unselected, projected α = C V ({n_all - n_ho})", "o"))
+    """(rows of projected_rows(artifact), label, marker) of each non-empty split outside the basis."""
+    groups, start = [], 0
+    for split, marker in PROJECTED_GROUPS:
+        n = artifact.num_rows(split)
+        if n:
+            groups.append((slice(start, start + n), f"{split}, projected α = C V ({n})", marker))
+        start += n
     return groups
 
 
@@ -205,7 +212,7 @@ def _scatter_groups(ax, fit2: np.ndarray, proj2: np.ndarray, groups) -> None:
 
 def plot_alpha_pca(artifact: SpectralArtifact, path: str | Path) -> Path:
     """alpha_pca.png: the paper's PCA figure (fit: blue stars, projected: red)."""
-    fit2, proj2, ratio = alpha_pca(artifact.features, artifact.heldout_features)
+    fit2, proj2, ratio = alpha_pca(artifact.features, projected_rows(artifact))
     fig = new_figure((6.0, 5.0))
     ax = fig.add_subplot(1, 1, 1)
     _scatter_groups(ax, fit2, proj2, _projected_groups(artifact))
@@ -225,7 +232,7 @@ def tsne_rows(artifact: SpectralArtifact, max_points: int = 3000, seed: int = 0)
     """The α rows alpha_tsne.png embeds: every fit row, then the projected ones, at most max_points
     in all (a random subset of the projected rows beyond that). Returns (rows (N, r), number of fit
     rows first, the projected groups as (row indices into rows[n_fit:], label, marker), total rows)."""
-    fit, proj = artifact.features, artifact.heldout_features
+    fit, proj = artifact.features, projected_rows(artifact)
     groups = _projected_groups(artifact)
     total = len(fit) + len(proj)
     if total > max_points:  # t-SNE costs minutes at 10k shapes
