@@ -184,3 +184,43 @@ def test_store_columns_read_the_rows_and_name_a_truncated_file(artifact):
             X.columns(50, 300)
     finally:
         shutil.move(path + ".bak", path)
+
+
+def test_split_ids_is_one_seeded_permutation_validation_first():
+    """split_ids: validation = the first round(v·n) of rng(seed).permutation(n), test the next
+    round(t·n), the rest training candidates; disjoint, each in the order of the ids."""
+    from spodify.pipeline.prepare import split_ids
+
+    ids = [f"s{i:03d}" for i in range(57)]
+    cand, val, test = split_ids(ids, 0.1, 0.2, seed=3)
+    perm = np.random.default_rng(3).permutation(57)
+    assert set(val) == {ids[i] for i in perm[:6]} and set(test) == {ids[i] for i in perm[6:17]}
+    assert (len(cand), len(val), len(test)) == (40, 6, 11)
+    assert sorted(cand + val + test) == ids and val == sorted(val) and test == sorted(test)
+    # the validation split is the set heldout_fraction held out before the named splits
+    old_heldout = set(np.asarray(ids, dtype=object)[np.random.default_rng(3).permutation(57)[: round(0.1 * 57)]].tolist())
+    assert set(val) == old_heldout
+    assert split_ids(ids, 0.1, 0.2, seed=4) != (cand, val, test)  # another seed, another split
+    with pytest.raises(ValueError, match="must stay below 1"):
+        split_ids(ids, 0.5, 0.5, seed=0)
+
+
+def test_save_artifact_refuses_a_shape_in_two_splits(tmp_path):
+    X = np.random.default_rng(0).standard_normal((6, 20))
+    basis = fit_spectral_basis(X[:4], progress=False)
+    alpha = project(X[4:], basis.basis)
+    with pytest.raises(ValueError, match="'a' is in both the fit and the test split"):
+        save_artifact(tmp_path / "a", basis, ["a", "b", "c", "d"], {"coeff_shape": [20, 1, 1]}, {"test": (alpha, ["a", "e"])})
+    with pytest.raises(ValueError, match="split validation has 2 rows of α but 1 ids"):
+        save_artifact(tmp_path / "b", basis, ["a", "b", "c", "d"], {"coeff_shape": [20, 1, 1]}, {"validation": (alpha, ["e"])})
+    art = save_artifact(tmp_path / "c", basis, ["a", "b", "c", "d"], {"coeff_shape": [20, 1, 1]}, {"validation": (alpha[:1], ["e"]), "test": (alpha[1:], ["f"])})
+    assert art.split_ids("projected") == [] and art.rows("test")[1] == ["f"]
+    np.testing.assert_array_equal(SpectralArtifact.load(art.root).rows("validation")[0], alpha[:1])
+
+
+def test_an_artifact_from_before_the_named_splits_is_named(tmp_path):
+    from spodify.encoder.artifact import ArtifactFormatError
+
+    (tmp_path / "heldout_features.npy").write_bytes(b"")
+    with pytest.raises(ArtifactFormatError, match="before the named splits.*rebuild it"):
+        SpectralArtifact.load(tmp_path)
