@@ -84,7 +84,7 @@ def test_the_composed_defaults_are_the_schemas():
 
 def test_default_data_trains_on_every_non_held_out_shape_and_paper_data_on_the_fit_rows():
     default = _compose("train")
-    assert (default.data.num_shapes, default.data.select, default.data.select_n, default.train_rows) == (10000, "random", 1000, "all")
+    assert (default.data.num_shapes, default.data.select, default.data.select_n, default.train_rows) == (10000, "random", None, "all")
     assert fit_rank_bound(default.data, default.encoder) == 1000  # the basis stays the paper's n = 1000
     paper = _compose("train", "experiment=paper_data")
     assert (paper.data.num_shapes, paper.data.select, paper.train_rows) == (1000, "all", "fit")
@@ -144,7 +144,23 @@ BAD_TRAIN = [
     (["data.source=foldr"], "data.source='foldr' is not one of: procedural, folder, shapenet, modelnet"),
     (["data.family=boats"], "data.family='boats' is not one of: chairs, airplanes"),
     (["data.select=best"], "data.select='best' is not one of: all, random, cluster"),
-    (["data.select=random", "data.select_n=null"], "data.select_n=None must be an integer"),
+    (["data.select=random", "data.select_n=0"], "data.select_n=0 is outside the allowed range [1, inf]"),
+    (["data.num_shapes=64", "d=32", "data.select_n=1000"],
+     "data.select_n=1000 exceeds the 58 training candidates (64 shapes, data.heldout_fraction=0.1 holds out 6): set data.select_n <= 58"),
+    (["data.num_shapes=64", "data.select=cluster", "data.select_n=59", "d=16"], "data.select_n=59 exceeds the 58 training candidates"),
+    (["data.num_shapes=64"], "d=512 exceeds the largest possible basis rank 58: data 'chairs' has 64 shapes; "
+                             "data.heldout_fraction=0.1 holds out 6, the basis is fitted on the rest (encoder.max_rank=1000). "
+                             "Choose d <= 58, or set data.num_shapes >= 569."),
+    (["d=600", "data.select_n=500"], "Choose d <= 500, or raise data.select_n to >= 600."),
+    (["d=1200", "encoder.max_rank=2000"], "set data.select_n >= 1200 (null selects at most 1000)"),
+    (["d=1200"], "Choose d <= 1000, or raise encoder.max_rank to >= 1200."),
+    (["data=folder", "data.root=/nowhere", "d=1200"], "d=1200 exceeds encoder.max_rank=1000"),
+    (["data.num_shapes=3", "data.heldout_fraction=0.9", "d=1"], "data.heldout_fraction=0.9 holds out all 3 shapes"),
+    (["optim.decay_steps=100", "trainer.max_steps=-1"], "optim.decay_steps=100 needs trainer.max_steps > 0"),
+    (["optim.warmup_steps=30", "optim.decay_steps=80", "trainer.max_steps=100"],
+     "optim.warmup_steps=30 + optim.decay_steps=80 exceed trainer.max_steps=100"),
+    (["sampler.S_min=2", "sampler.S_max=1"], "sampler.S_min=2.0 must not exceed sampler.S_max=1.0"),
+    (["guide.sigma_lo=2", "guide.sigma_hi=1"], "guide.sigma_lo=2.0 must not exceed guide.sigma_hi=1.0"),
     (["data.heldout_fraction=1.0"], "data.heldout_fraction=1.0 is outside the allowed range [0.0, 1.0)"),
     (["data.num_shapes=0"], "data.num_shapes=0 is outside"),
     (["d=0"], "d=0 is outside the allowed range [1, inf]"),
@@ -205,6 +221,9 @@ BAD_GENERATE = [
     (["mode=reconstruct", "d=0"], "d=0 is outside"),
     (["mode=reconstruct", "n_points=0"], "n_points=0 is outside"),
     (["mode=reconstruct", "inputs=/x", "data.select=best"], "data.select='best' is not one of"),
+    (["mode=reconstruct", "data.num_shapes=20", "d=64"], "d=64 exceeds the largest possible basis rank 18"),
+    (["guidance_interval=[1.0,0.5]"], "guidance_interval=[1.0, 0.5] needs 0 <= lo <= hi"),
+    (["guidance_interval=[1.0]"], "guidance_interval=[1.0] must be two noise levels [lo, hi]"),
 ]
 
 
@@ -223,6 +242,7 @@ def test_bad_generate_settings_are_named(overrides, message):
     (["emd_method=hungarian"], "emd_method='hungarian' is not one of: auction, exact, sinkhorn"),
     (["emd_eps=0"], "emd_eps=0.0 is outside the allowed range (0.0, inf]"),
     (["emd_eps=-1e-3"], "emd_eps=-0.001 is outside the allowed range (0.0, inf]"),
+    (["guidance_interval=[2,1]"], "guidance_interval=[2.0, 1.0] needs 0 <= lo <= hi"),
 ])
 def test_bad_evaluate_settings_are_named(overrides, message):
     with pytest.raises(ConfigError) as err:

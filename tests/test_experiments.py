@@ -12,7 +12,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from spodify.config import DataConfig, EncoderConfig, register_configs
+from spodify.config import DataConfig, EncoderConfig, register_configs, training_candidates
 from spodify.data.sources import list_sources
 from spodify.pipeline.prepare import check_d_fits, fit_rank_bound, split_ids
 from spodify.training.datamodule import SpectralDataModule
@@ -40,6 +40,10 @@ def test_bound_counts_the_fit_split(n, frac):
     assert fit_rank_bound(data, EncoderConfig()) == len(split_ids(ids, frac, data.seed)[0])
     assert fit_rank_bound(data, EncoderConfig(max_rank=5)) == min(5, len(split_ids(ids, frac, data.seed)[0]))
     assert fit_rank_bound(DataConfig(num_shapes=n, heldout_fraction=frac, select="random", select_n=3), EncoderConfig()) == 3
+    # select_n=null (the presets): every candidate, at most the paper's 1000
+    auto = DataConfig(num_shapes=n, heldout_fraction=frac, select="random", select_n=None)
+    assert fit_rank_bound(auto, EncoderConfig(max_rank=5000)) == min(1000, len(split_ids(ids, frac, data.seed)[0]))
+    assert training_candidates(n, frac) == len(split_ids(ids, frac, data.seed)[0])
 
 
 def test_d_above_the_rank_is_explained():

@@ -6,4 +6,4 @@ source: procedural
 family: airplanes
 num_shapes: 10000
 select: random
-select_n: 1000
+select_n: null   # min(1000, every training candidate): follows data.num_shapes (DataConfig)

@@ -25,8 +25,11 @@ class DataConfig:
     categories: ShapeNet synset ids or ModelNet class names to keep (empty: all)
     split: ModelNet split: train | test | all
     heldout_fraction: share of shapes held out of the basis fit (projected, for validation)
-    select: which of the remaining shapes fit the basis: all | random | cluster
-    select_n: how many to select for random / cluster
+    select: which of the remaining shapes (the training candidates, `training_candidates`) fit
+      the basis: all | random | cluster
+    select_n: how many to select for random / cluster; null: min(DEFAULT_SELECT_N = 1000, the
+      paper's n, every training candidate), so a preset follows data.num_shapes; a number larger
+      than the candidates fails at start-up (`validate_config`)
     """
 
     name: str = "chairs"
@@ -374,6 +377,8 @@ __all__ = [
     "GenerateConfig",
     "register_configs",
     "check_group_overrides",
+    "training_candidates",
+    "fit_count",
     "MISSING",
 ]
 
@@ -397,6 +402,85 @@ MESH_FORMATS = ("obj", "ply", "stl", "off", "glb")
 NORMALIZATIONS = ("unit_cube", "unit_sphere")
 EMD_METHODS = ("auction", "exact", "sinkhorn")  # spodify.metrics.pairwise_emd
 MIN_RESOLUTION = 8  # below this the one-level low-pass block is a handful of voxels
+DEFAULT_SELECT_N = 1000  # data.select_n=null with select=random|cluster: the paper's n (or every candidate, if fewer)
+
+
+def training_candidates(num_shapes: int, heldout_fraction: float) -> int:
+    """Of `num_shapes` shapes, how many are left to fit the basis after the held-out split.
+
+    The one place that counts them: `spodify.pipeline.prepare.split_ids` holds out
+    round(heldout_fraction · n) shapes, `validate_config` checks select_n and d against the
+    rest before any mesh is encoded (meshes that fail to encode only lower the count).
+    """
+    n = int(num_shapes)
+    return n - int(round(float(heldout_fraction) * n))
+
+
+def known_num_shapes(data: Any) -> Optional[int]:
+    """The number of source shapes a DataConfig gives, when it is known without listing files
+    (procedural data: num_shapes, capped by max_shapes); None for the mesh-folder sources."""
+    if cfg_value(data, "source") != "procedural":
+        return None
+    n, cap = cfg_value(data, "num_shapes"), cfg_value(data, "max_shapes")
+    if not isinstance(n, int) or isinstance(n, bool):
+        return None
+    return min(n, int(cap)) if isinstance(cap, int) and not isinstance(cap, bool) and cap > 0 else n
+
+
+def fit_count(data: Any, n_candidates: int) -> int:
+    """How many of `n_candidates` training candidates fit the basis: all of them (select=all),
+    data.select_n (random | cluster), or with select_n null min(DEFAULT_SELECT_N, n_candidates).
+    An explicit select_n is returned as given, even above n_candidates (validate_config says so)."""
+    if cfg_value(data, "select", "all") == "all":
+        return int(n_candidates)
+    n = cfg_value(data, "select_n")
+    return min(DEFAULT_SELECT_N, int(n_candidates)) if n is None else int(n)
+
+
+def select_n_problem(data: Any, n_shapes: int) -> Optional[str]:
+    """The sentence saying why data.select_n cannot be met with `n_shapes` source shapes, or None."""
+    if cfg_value(data, "select", "all") == "all":
+        return None
+    hf = float(cfg_value(data, "heldout_fraction", 0.0))
+    n_cand = training_candidates(n_shapes, hf)
+    n = cfg_value(data, "select_n")
+    if n is None or int(n) <= n_cand:
+        return None
+    return (f"data.select_n={n} exceeds the {n_cand} training candidates ({n_shapes} shapes, data.heldout_fraction={hf} "
+            f"holds out {n_shapes - n_cand}): set data.select_n <= {n_cand}, or data.select_n=null "
+            f"(min({DEFAULT_SELECT_N}, every candidate)), or raise data.num_shapes")
+
+
+def d_fit_problem(d: int, data: Any, encoder: Any, n_shapes: int) -> Optional[str]:
+    """The sentence saying why d cannot fit the basis of `n_shapes` source shapes, or None.
+
+    The basis rank is at most min(fit_count, encoder.max_rank) (`spodify.pipeline.prepare.fit_rank_bound`).
+    """
+    hf = float(cfg_value(data, "heldout_fraction", 0.0))
+    n_cand = training_candidates(n_shapes, hf)
+    n_fit = min(fit_count(data, n_cand), n_cand)
+    max_rank = int(cfg_value(encoder, "max_rank", DEFAULT_SELECT_N))
+    bound = max(0, min(n_fit, max_rank))
+    d = int(d)
+    if d <= bound:
+        return None
+    why = f"data '{cfg_value(data, 'name', '?')}' has {n_shapes} shapes; data.heldout_fraction={hf} holds out {n_shapes - n_cand}"
+    select, select_n = cfg_value(data, "select", "all"), cfg_value(data, "select_n")
+    if d > max_rank:
+        fix = f"raise encoder.max_rank to >= {d}"
+    elif select != "all" and select_n is not None and int(select_n) < d:
+        fix = f"raise data.select_n to >= {d}"
+    elif select != "all" and select_n is None and d > DEFAULT_SELECT_N:
+        fix = f"set data.select_n >= {d} (null selects at most {DEFAULT_SELECT_N})"
+    elif cfg_value(data, "source") == "procedural":
+        need = d
+        while training_candidates(need, hf) < d:
+            need += 1
+        fix = f"set data.num_shapes >= {need}"
+    else:
+        fix = "add meshes or lower data.heldout_fraction"
+    return (f"d={d} exceeds the largest possible basis rank {bound}: {why}, the basis is fitted on the rest "
+            f"(encoder.max_rank={max_rank}). Choose d <= {bound}, or {fix}.")
 
 
 class ConfigError(ValueError):
@@ -479,10 +563,49 @@ def _check_data(c: _Checks) -> None:
         c.number("data.num_shapes", 1, integer=True)
     c.choice("data.select", SELECT_MODES)
     if cfg_value(c.cfg, "data.select") in ("random", "cluster"):
-        c.number("data.select_n", 1, integer=True)
+        c.number("data.select_n", 1, optional=True, integer=True)
     c.choice("data.split", MODELNET_SPLITS)
     c.number("data.heldout_fraction", 0.0, 1.0, hi_open=True)
     c.number("data.max_shapes", 1, optional=True, integer=True)
+    n = _valid_num_shapes(c)
+    if n is not None:  # procedural: the counts are known before any mesh is made
+        hf = cfg_value(c.cfg, "data.heldout_fraction", 0.0)
+        if training_candidates(n, hf) < 1:
+            c.problems.append(f"data.heldout_fraction={hf} holds out all {n} shapes of data.num_shapes: "
+                              f"lower data.heldout_fraction or raise data.num_shapes")
+        elif (why := select_n_problem(cfg_value(c.cfg, "data"), n)) is not None:
+            c.problems.append(why)
+
+
+def _valid_num_shapes(c: _Checks) -> Optional[int]:
+    """known_num_shapes of cfg.data, when the settings the counts depend on are valid themselves
+    (their own checks report them otherwise)."""
+    data = cfg_value(c.cfg, "data")
+    if data is None:
+        return None
+    n, hf, sel_n = cfg_value(data, "num_shapes"), cfg_value(data, "heldout_fraction", 0.0), cfg_value(data, "select_n")
+    if not (_is_number(n) and float(n).is_integer() and n >= 1 and _is_number(hf) and 0 <= hf < 1):
+        return None
+    if sel_n is not None and not (_is_number(sel_n) and float(sel_n).is_integer() and sel_n >= 1):
+        return None
+    return known_num_shapes(data)
+
+
+def _check_d_fits(c: _Checks) -> None:
+    """d against the largest basis rank the data + encoder can give (procedural data, or encoder.max_rank)."""
+    d, max_rank = cfg_value(c.cfg, "d"), cfg_value(c.cfg, "encoder.max_rank")
+    if not (isinstance(d, int) and isinstance(max_rank, int) and d >= 1 and max_rank >= 1) or isinstance(d, bool):
+        return
+    n = _valid_num_shapes(c)
+    if n is not None and training_candidates(n, cfg_value(c.cfg, "data.heldout_fraction", 0.0)) < 1:
+        return  # _check_data says so
+    if n is not None:
+        why = d_fit_problem(d, cfg_value(c.cfg, "data"), cfg_value(c.cfg, "encoder"), n)
+        if why is not None:
+            c.problems.append(why)
+    elif d > max_rank:
+        c.problems.append(f"d={d} exceeds encoder.max_rank={max_rank}, the most singular vectors the basis keeps: "
+                          f"choose d <= {max_rank} or raise encoder.max_rank to >= {d}")
 
 
 def _check_encoder(c: _Checks) -> None:
@@ -510,6 +633,27 @@ def _check_sampler(c: _Checks) -> None:
     c.number("sampler.rho", 0.0, lo_open=True)
     c.number("sampler.S_churn", 0.0)
     c.number("sampler.S_noise", 0.0)
+    c.number("sampler.S_min", 0.0)
+    smin, smax = cfg_value(c.cfg, "sampler.S_min"), cfg_value(c.cfg, "sampler.S_max")
+    if _is_number(smin) and _is_number(smax) and smin > smax:
+        c.problems.append(f"sampler.S_min={smin!r} must not exceed sampler.S_max={smax!r} (the σ range where S_churn applies)")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_interval(c: _Checks, key: str) -> None:
+    """An optional [lo, hi] σ interval (generate / evaluate guidance_interval): two numbers, 0 <= lo <= hi."""
+    if not c.has(key) or cfg_value(c.cfg, key) is None:
+        return
+    v = list(cfg_value(c.cfg, key))
+    if len(v) != 2 or not all(_is_number(x) or x in ("inf", float("inf")) for x in v):
+        c.problems.append(f"{key}={v!r} must be two noise levels [lo, hi]")
+        return
+    lo, hi = (float(x) for x in v)
+    if lo < 0 or lo > hi:
+        c.problems.append(f"{key}={v!r} needs 0 <= lo <= hi (guidance applies for lo <= σ <= hi)")
 
 
 def _check_train(c: _Checks) -> None:
@@ -565,6 +709,13 @@ def _check_train(c: _Checks) -> None:
     c.number("trainer.num_nodes", 1, integer=True)
     c.number("trainer.accumulate_grad_batches", 1, integer=True)
     c.number("trainer.val_check_interval", 0, lo_open=True, optional=True)
+    steps, warm, decay = cfg_value(c.cfg, "trainer.max_steps"), cfg_value(c.cfg, "optim.warmup_steps"), cfg_value(c.cfg, "optim.decay_steps")
+    if all(isinstance(v, int) for v in (steps, warm, decay)) and decay > 0:
+        if steps <= 0:
+            c.problems.append(f"optim.decay_steps={decay} needs trainer.max_steps > 0 (the decay ends at max_steps): set both or optim.decay_steps=0")
+        elif warm + decay > steps:
+            c.problems.append(f"optim.warmup_steps={warm} + optim.decay_steps={decay} exceed trainer.max_steps={steps}: "
+                              f"shorten them or raise trainer.max_steps")
 
 
 def _check_generate(c: _Checks) -> None:
@@ -580,6 +731,7 @@ def _check_generate(c: _Checks) -> None:
     c.choice("mesh_format", MESH_FORMATS)
     c.number("gallery_max", 0, integer=True)
     c.number("guidance", 0.0, optional=True)
+    _check_interval(c, "guidance_interval")
 
 
 def validate_config(cfg: Any, kind: str) -> None:
@@ -589,6 +741,11 @@ def validate_config(cfg: Any, kind: str) -> None:
     (spodify.pipeline.evaluate.EvaluateConfig). Every choice is checked against its allowed
     values and every size or setting against its range, so a typo such as
     encoder.limiter=tanhh or d=0 fails at once, not after encoding a data set.
+    Settings whose range depends on another are checked together, each with one sentence
+    naming both keys and the fix: data.select_n against the training candidates and d against
+    the basis rank (procedural data, known before any encoding; `training_candidates`),
+    sampler.sigma_min < sigma_max, S_min <= S_max, guide.sigma_lo <= sigma_hi, the guide smaller
+    than the model, optim.warmup_steps + decay_steps <= trainer.max_steps, guidance_interval.
     Keys missing from `cfg` are skipped (a partial config from a test or a script).
     """
     c = _Checks(cfg)
@@ -597,12 +754,15 @@ def validate_config(cfg: Any, kind: str) -> None:
         if not cfg_value(cfg, "artifact_dir"):
             _check_data(c)
             _check_encoder(c)
+            _check_d_fits(c)
         _check_sampler(c)
     elif kind == "generate":
         _check_generate(c)
         if cfg_value(cfg, "mode") == "reconstruct":  # the basis is built from data + encoder, inputs= or not
             _check_data(c)
             _check_encoder(c)
+            if cfg_value(cfg, "inputs") is None:
+                _check_d_fits(c)
         else:
             _check_sampler(c)
     elif kind == "evaluate":
@@ -613,6 +773,7 @@ def validate_config(cfg: Any, kind: str) -> None:
         c.number("novelty_train", 0, optional=True, integer=True)
         c.number("chamfer_threads", 1, optional=True, integer=True)
         c.number("guidance", 0.0, optional=True)
+        _check_interval(c, "guidance_interval")
         c.choice("emd", (True, False))
         c.choice("emd_method", EMD_METHODS)
         c.number("emd_eps", 0.0, lo_open=True)

@@ -30,7 +30,7 @@ import numpy as np
 import trimesh
 from tqdm.auto import tqdm
 
-from spodify.config import as_dict, cfg_value
+from spodify.config import as_dict, cfg_value, d_fit_problem, fit_count, training_candidates
 from spodify.data.meshio import MeshError
 from spodify.data.procedural import ProceduralError
 from spodify.data.sources import ShapeSource, list_sources
@@ -195,7 +195,7 @@ def split_ids(ids: Sequence[str], heldout_fraction: float, seed: int) -> tuple[l
     """Deterministic (fit candidates, held out) split of ids; order follows `ids`."""
     if not 0.0 <= heldout_fraction < 1.0:
         raise ValueError(f"data.heldout_fraction must lie in [0, 1), got {heldout_fraction}")
-    n_ho = int(round(heldout_fraction * len(ids)))
+    n_ho = len(ids) - training_candidates(len(ids), heldout_fraction)
     ho = set(np.asarray(ids, dtype=object)[np.random.default_rng(seed).permutation(len(ids))[:n_ho]].tolist())
     return [i for i in ids if i not in ho], [i for i in ids if i in ho]
 
@@ -205,9 +205,9 @@ def select_fit_ids(candidates: list[str], data_cfg, store: CoefficientStore, key
     mode = data_cfg.select
     if mode == "all":
         return candidates
-    n = data_cfg.select_n
-    if not n or n > len(candidates):
-        raise ValueError(f"data.select={mode} needs 1 <= data.select_n <= {len(candidates)} (got {n})")
+    n = fit_count(data_cfg, len(candidates))  # select_n, or with null min(DEFAULT_SELECT_N, every candidate)
+    if not 1 <= n <= len(candidates):
+        raise ValueError(f"data.select={mode} needs 1 <= data.select_n <= {len(candidates)} (got {data_cfg.select_n})")
     if mode == "random":
         pick = set(np.random.default_rng(data_cfg.seed + 1).choice(len(candidates), size=n, replace=False).tolist())
         return [c for i, c in enumerate(candidates) if i in pick]
@@ -241,12 +241,12 @@ def cluster_fit_ids(
     """
     from spodify import selection
 
-    n, seed = int(data_cfg.select_n), int(data_cfg.seed)
+    n, seed = fit_count(data_cfg, len(candidates)), int(data_cfg.seed)
     n_points = int(n_points or cfg_value(data_cfg, "select_points", selection.DEFAULT_POINTS))
     n_eigenpairs = int(n_eigenpairs or cfg_value(data_cfg, "select_eigenpairs", selection.DEFAULT_EIGENPAIRS))
     epsilon = epsilon if epsilon is not None else cfg_value(data_cfg, "select_bandwidth", "knn")
     if not 1 <= n <= len(candidates):
-        raise ValueError(f"data.select=cluster needs 1 <= data.select_n <= {len(candidates)} (got {n})")
+        raise ValueError(f"data.select=cluster needs 1 <= data.select_n <= {len(candidates)} (got {data_cfg.select_n})")
     cand_keys = [keys[c] for c in candidates]
     _, digest = selection.selection_inputs(cand_keys, n, seed, n_points, n_eigenpairs, epsilon)
     sel_path = Path(art_dir) / "selection.json" if art_dir is not None else None
@@ -289,38 +289,20 @@ def fit_rank_bound(data_cfg, encoder_cfg) -> int:
     """The largest basis rank a data + encoder config can give, known before anything is encoded.
 
     rank ≤ min(shapes that fit the basis, encoder.max_rank), where the fit shapes are the
-    sources minus the held-out split (`split_ids`), or data.select_n of them. Meshes that
-    fail to encode (or duplicates) only lower it; `SpectralDataModule.setup` checks the real rank.
+    sources minus the held-out split (`spodify.config.training_candidates`), or `fit_count` of
+    them. Meshes that fail to encode (or duplicates) only lower it; `SpectralDataModule.setup`
+    checks the real rank.
     """
-    n = len(list_sources(data_cfg))
-    n_fit = n - int(round(data_cfg.heldout_fraction * n))
-    if data_cfg.select != "all" and data_cfg.select_n:
-        n_fit = min(n_fit, int(data_cfg.select_n))
-    return max(0, min(n_fit, int(encoder_cfg.max_rank)))
+    n_cand = training_candidates(len(list_sources(data_cfg)), data_cfg.heldout_fraction)
+    return max(0, min(n_cand, fit_count(data_cfg, n_cand), int(encoder_cfg.max_rank)))
 
 
 def check_d_fits(d: int, data_cfg, encoder_cfg) -> None:
-    """Fail before encoding when d exceeds `fit_rank_bound`, saying which setting to change."""
-    bound = fit_rank_bound(data_cfg, encoder_cfg)
-    if int(d) <= bound:
-        return
-    n = len(list_sources(data_cfg))
-    why = f"data '{data_cfg.name}' has {n} shapes; data.heldout_fraction={data_cfg.heldout_fraction} holds out {int(round(data_cfg.heldout_fraction * n))}"
-    if int(d) > int(encoder_cfg.max_rank):
-        fix = f"raise encoder.max_rank to >= {d}"
-    elif data_cfg.select != "all" and data_cfg.select_n and int(data_cfg.select_n) < d:
-        fix = f"raise data.select_n to >= {d}"
-    elif data_cfg.source == "procedural":
-        need = int(d)
-        while need - int(round(data_cfg.heldout_fraction * need)) < int(d):
-            need += 1
-        fix = f"set data.num_shapes >= {need}"
-    else:
-        fix = "add meshes or lower data.heldout_fraction"
-    raise ValueError(
-        f"d={d} exceeds the largest possible basis rank {bound}: {why}, the basis is fitted on the rest "
-        f"(encoder.max_rank={encoder_cfg.max_rank}). Choose d <= {bound}, or {fix}."
-    )
+    """Fail before encoding when d exceeds `fit_rank_bound`, saying which setting to change
+    (`spodify.config.d_fit_problem`, which validate_config also runs on procedural data)."""
+    why = d_fit_problem(d, data_cfg, encoder_cfg, len(list_sources(data_cfg)))
+    if why is not None:
+        raise ValueError(why)
 
 
 def _library_versions() -> dict:
@@ -393,7 +375,8 @@ def artifact_dir_for(cache_dir: Path, data_cfg, encoder_cfg, settings: dict, can
     base_key = {
         "settings": settings,
         "max_rank": encoder_cfg.max_rank,
-        "select": [data_cfg.select, data_cfg.select_n, data_cfg.seed],
+        # the resolved count: select_n=null and the number it stands for share an artifact
+        "select": [data_cfg.select, fit_count(data_cfg, len(candidate_keys)) if data_cfg.select != "all" else data_cfg.select_n, data_cfg.seed],
         "candidates": candidate_keys,
         "heldout": heldout_keys,
     }
