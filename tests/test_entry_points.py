@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from tests.test_report import check_report_in_browser
 
 pytestmark = pytest.mark.slow  # ten interpreter starts, most importing torch and Lightning
 
@@ -124,7 +125,7 @@ def test_train_sweep_writes_runs(sweep):
         assert info["d"] == d and info["global_step"] == 30 and Path(info["checkpoint"]).exists()
 
 
-def test_evaluate_run_dir_max_references_unit_sphere(sweep):
+def test_evaluate_run_dir_max_references_unit_sphere(sweep, tmp_path):
     run_dir = sweep / "d4"
     p = run("evaluate.py", f"run_dir={run_dir}", "n_points=256", "device=cpu", "max_references=2", "novelty_train=4",
             "normalization=unit_sphere", f"hydra.run.dir={run_dir / 'log_eval'}")
@@ -137,6 +138,11 @@ def test_evaluate_run_dir_max_references_unit_sphere(sweep):
     eff = (run_dir / "eval" / "efficiency.md").read_text().splitlines()
     assert len(eff) == 3 and "representation_dim" in eff[0] and eff[2].startswith("| 4 |")
     assert json.loads((run_dir / "samples" / "generation.json").read_text())["num_samples"] == 2
+    # report.html: the model's gallery beside the oracle's and the Gaussian's, in a real browser
+    assert all((run_dir / "eval" / "baselines" / k / "gallery.png").is_file() for k in ("oracle", "gaussian"))
+    page = (run_dir / "eval" / "report.html").read_text()
+    assert "d4" in page and "model.width" in page and "training wall time (s)" in page
+    check_report_in_browser(run_dir / "eval" / "report.html", run_dir / "eval" / "metrics.json", tmp_path, min_images=5)
 
 
 def test_evaluate_sweep_regenerate(sweep, tmp_path):

@@ -9,6 +9,10 @@ quality of the samples, and the efficiency columns read from the run's own logs.
 References for a run are the shapes the model never fitted: the artifact's held-out
 (and unselected) shapes, loaded from their sources. Training shapes (for novelty)
 are the artifact's fit shapes.
+
+Beside metrics.{json,csv,md} and the PNGs, evaluate_run and evaluate_folders write report.html
+(`spodify.viz.report`): the table with the baseline rows, the galleries, the novelty pictures,
+the run's settings and timings, in one file that opens from disk.
 """
 
 from __future__ import annotations
@@ -267,13 +271,74 @@ def evaluate_folders(cfg: EvaluateConfig) -> dict[str, Any]:
     train = load_mesh_folder(cfg.train)[1] if cfg.train else None
     out = Path(cfg.out_dir or Path(cfg.samples).parent / "eval")
     result = evaluate_sets(samples, refs, out, train, cfg, {"samples": str(cfg.samples), "references": str(cfg.references)})
+    gallery = _render_gallery(samples, out / "gallery.png", "sample")
+    write_report(out, result, {"samples: gallery": gallery})
     _print(out)
     return result
+
+
+KEY_SETTINGS = ("data.name", "data.num_shapes", "data.heldout_fraction", "data.select", "data.select_n", "encoder.resolution",
+                "encoder.limiter", "d", "train_rows", "batch_size", "trainer.max_steps", "model.width", "model.depth",
+                "guide.enabled", "guide.weight", "ema.gamma", "loss.lambda", "sampler.num_steps", "seed")
+
+
+def run_settings(run_dir: Path) -> tuple[dict[str, Any], Optional[str]]:
+    """A run's key settings (dotted key → value, from .hydra/config.yaml, plus its command-line
+    overrides) and the composed config's YAML text; empty where the run has no .hydra folder."""
+    from spodify.config import cfg_value
+
+    path = run_dir / ".hydra" / "config.yaml"
+    text = path.read_text() if path.is_file() else None
+    cfg = (yaml.safe_load(text) or {}) if text else {}
+    settings: dict[str, Any] = {k: cfg_value(cfg, k) for k in KEY_SETTINGS if cfg_value(cfg, k) is not None}
+    overrides = run_overrides(run_dir)
+    if overrides:
+        settings["command-line overrides"] = " ".join(f"{k}={v}" for k, v in overrides.items())
+    return settings, text
+
+
+def write_report(out: Path, result: dict[str, Any], galleries: dict[str, Optional[Path]], run_dir: Optional[Path] = None) -> Optional[Path]:
+    """<out>/report.html (spodify.viz.report), written atomically; a report that cannot be built
+    is reported, never raised (metrics.json and the tables are written by then)."""
+    from spodify.viz.report import report_html
+
+    try:
+        settings, config_text = run_settings(run_dir) if run_dir is not None else ({}, None)
+        for k in ("guidance", "guidance_interval", "artifact"):
+            if result.get(k) is not None:
+                settings[k] = result[k]
+        images = {**galleries, "novelty: distance to the nearest training shape": out / "novelty.png",
+                  "novelty: the most and least novel samples beside their nearest training shape": out / "novelty_pairs.png"}
+        columns = [c for c in QUALITY_COLUMNS if c in result]
+        title = f"SpoDify evaluation: {run_dir.name}" if run_dir is not None else "SpoDify evaluation"
+        text = report_html(result, images, columns, HEADERS, settings, config_text, title=title)
+        return atomic_write_text(out / "report.html", text)
+    except Exception as exc:  # noqa: BLE001 — the numbers are in metrics.json whatever the page does
+        print(f"[evaluate] no report.html: {type(exc).__name__}: {exc}")
+        return None
+
+
+def _render_gallery(meshes: Sequence[trimesh.Trimesh | None], path: Path, label: str, n: int = 16) -> Optional[Path]:
+    """The first n meshes in a 4-column grid (spodify.viz.render), as generate.py draws samples; None
+    where this machine cannot render (the numbers still stand)."""
+    from spodify.viz.render import render_meshes
+
+    shown = list(meshes[:n])
+    if not shown:
+        return None
+    try:
+        render_meshes(shown, path, ncols=4, titles=[f"{label} {i}" for i in range(len(shown))])
+        return path
+    except Exception as exc:  # noqa: BLE001 — a missing renderer must not lose the metrics
+        print(f"[evaluate] no {label} gallery: {type(exc).__name__}: {exc}")
+        return None
 
 
 def _print(out: Path) -> None:
     print((out / "metrics.md").read_text())
     print(f"[evaluate] wrote {out}/metrics.json, metrics.csv, metrics.md")
+    if (out / "report.html").is_file():
+        print(f"[evaluate] open {(out / 'report.html').resolve()} in a browser: the tables, galleries and settings in one page")
 
 
 def _sort_value(v: Any) -> tuple:
@@ -356,6 +421,11 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
         atomic_write_json(out / "metrics.json", result)
     eff = {k: extra[k] for k in ("representation_dim", "compression_rate", "train_peak_memory_mb", "it_per_s", "train_duration_s", "inference_s_per_object")}
     write_table([eff], out / "efficiency", columns=list(eff))
+    gallery = sample_dir / gen["gallery"] if gen.get("gallery") and (sample_dir / gen["gallery"]).is_file() and len(gen.get("meshes", [])) >= 1 else None
+    galleries = {"model: sample gallery": gallery or _render_gallery(samples, out / "gallery.png", "sample")}
+    for kind, row in (result.get("baselines") or {}).items():
+        galleries[f"{kind}: gallery"] = out / "baselines" / kind / "gallery.png"
+    write_report(out, result, galleries, run_dir)
     _print(out)
     print((out / "efficiency.md").read_text())
     return result
@@ -377,13 +447,27 @@ def evaluate_baselines(artifact, train_alpha: np.ndarray, refs, train, n: int, o
             meshes = decode_features(alpha, artifact, progress=cfg.progress)
             r = evaluate_sets(meshes, refs, out / "baselines" / kind, train, cfg, {"generator": kind, "d": int(train_alpha.shape[1])})
             _BASELINE_ROWS[key] = {k: v for k, v in r.items() if k != "protocol"}
+            _BASELINE_GALLERIES[key] = _render_gallery(meshes, out / "baselines" / kind / "gallery.png", kind)
         else:
             atomic_write_json(out / "baselines" / kind / "metrics.json", _BASELINE_ROWS[key])
+            first = _BASELINE_GALLERIES.get(key)
+            if first is not None and first.is_file() and first != out / "baselines" / kind / "gallery.png":
+                atomic_write_bytes(out / "baselines" / kind / "gallery.png", first.read_bytes())
         rows[kind] = _BASELINE_ROWS[key]
     return rows
 
 
 _BASELINE_ROWS: dict[tuple, dict] = {}
+_BASELINE_GALLERIES: dict[tuple, Optional[Path]] = {}  # the gallery.png each baseline row was drawn into first
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> Path:
+    """`data` to `path` through spodify.io's temporary file and rename."""
+    from spodify.io import atomic_path
+
+    with atomic_path(path, path.suffix) as tmp:
+        tmp.write_bytes(data)
+    return path
 
 
 def evaluate(cfg: EvaluateConfig) -> Any:
