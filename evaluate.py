@@ -1,6 +1,6 @@
 """The paper's metric tables: python evaluate.py run_dir=outputs/train/<time>
 
-  python evaluate.py run_dir=<run>                          # <run>/eval/metrics.{json,csv,md}, efficiency.md, novelty.png
+  python evaluate.py run_dir=<run>                          # <run>/eval/report.html, metrics.{json,csv,md}, efficiency.md, novelty.png
   python evaluate.py samples=<dir> references=<dir> [train=<dir>]   # any two mesh sets, one protocol
   python evaluate.py sweep_dir=multirun/train/<time>        # one row per run, its overrides as columns
 """

@@ -23,4 +23,4 @@ $PY generate.py run_dir=$OUT/train num_samples=16
 echo "== 4/4 evaluate: MMD / COV / 1-NNA / JSD against held-out chairs"
 $PY evaluate.py run_dir=$OUT/train
 
-echo "Done. Open $OUT/train/samples/gallery.png, $OUT/train/eval/metrics.md; tensorboard --logdir $OUT"
+echo "Done. Open $OUT/train/eval/report.html in a browser (metrics with the baselines, galleries, settings); tensorboard --logdir $OUT"

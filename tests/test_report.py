@@ -45,9 +45,17 @@ document.getElementById("report").addEventListener("load", function () {
 </script></body></html>"""
 
 
+def find_chromium() -> str | None:
+    """$CHROMIUM, else chromium on PATH, else /usr/bin/chromium (Debian's package); None if none runs."""
+    for cand in (os.environ.get("CHROMIUM"), shutil.which("chromium"), "/usr/bin/chromium"):
+        if cand and os.access(cand, os.X_OK):
+            return cand
+    return None
+
+
 def chromium() -> str:
     """The browser's path, or a skip (a failure under CI=true) that says why there is none."""
-    path = os.environ.get("CHROMIUM") or shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
+    path = find_chromium()
     if path:
         return path
     why = "no chromium on PATH (Debian: apt-get install chromium; .ci/run installs it)"
@@ -93,11 +101,11 @@ def check_report_in_browser(report: Path, metrics_json: Path, tmp_path: Path, mi
     for img in found["images"]:
         assert img["complete"] and img["width"] > 0 and img["height"] > 0, img
     metrics = json.loads(metrics_json.read_text())
-    rows = [metrics, *(metrics.get("baselines") or {}).values()]
-    assert len(found["rows"]) == len(rows)
+    rows = {str(r.get("generator", "")): r for r in [metrics, *(metrics.get("baselines") or {}).values()]}
+    assert sorted(cells["generator"] for cells in found["rows"]) == sorted(rows)  # one row each: model, oracle, gaussian
     checked = 0
-    for row, cells in zip(rows, found["rows"]):
-        assert cells["generator"] == str(row.get("generator", ""))
+    for cells in found["rows"]:
+        row = rows[cells["generator"]]
         for key, text in cells.items():
             value = row.get(key)
             if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
@@ -108,6 +116,16 @@ def check_report_in_browser(report: Path, metrics_json: Path, tmp_path: Path, mi
 
 
 # --------------------------------------------------------------------- the page itself (no browser)
+
+def test_a_missing_browser_skips_outside_ci_and_fails_under_ci(monkeypatch):
+    monkeypatch.setattr(f"{__name__}.find_chromium", lambda: None)
+    monkeypatch.delenv("CI", raising=False)
+    with pytest.raises(pytest.skip.Exception, match="no chromium"):
+        chromium()
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="under CI the report's browser test must run"):
+        chromium()
+
 
 def _png(path: Path) -> Path:
     from spodify.viz.figures import new_figure, save_png
@@ -132,10 +150,11 @@ def test_report_shows_optional_keys_only_when_present():
     base = {"generator": "model", "mmd_cd": 1.0}
     plain = report_html(base, {}, ["mmd_cd"])
     assert "Timings" not in plain and "stage" not in plain and 'class="verdict"' not in plain
-    page = report_html({**base, "split": "test", "novelty_verdict": "The samples are new shapes.", "seconds": 12.5,
+    assert "novelty against" not in plain and "split" not in plain
+    page = report_html({**base, "split": "test", "novelty_verdict": "The samples are new shapes.", "seconds": 12.5, "novelty_train_rows": 900,
                         "stage_seconds": {"prepare": 3.25, "train": 100.0}}, {}, ["mmd_cd"])
-    assert "split test" in page and "The samples are new shapes." in page
-    assert "stage prepare (s)" in page and ">3.25<" in page and "evaluation (s)" in page and ">12.5<" in page
+    assert "split test" in page and "The samples are new shapes." in page and "novelty against 900 training shapes" in page
+    assert "stage prepare (s)" in page and ">3.25<" in page and "evaluation of these samples (s)" in page and ">12.5<" in page
 
 
 # --------------------------------------------------------------------- a real evaluation, in a real browser

@@ -8,7 +8,7 @@ page has no script and loads nothing over the network (its Content-Security-Poli
 forbids both in any browser). Every value is escaped (html.escape).
 
 Optional metrics.json keys are shown when present and skipped when absent: split,
-novelty_verdict (a sentence), stage_seconds (stage → seconds).
+novelty_train_rows, novelty_verdict (a sentence), stage_seconds (stage → seconds).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ TIMING_KEYS = {
     "inference_s_per_object": "inference s / object",
     "sampling_s_per_object": "sampling s / object",
     "decoding_s_per_object": "decoding s / object",
-    "seconds": "evaluation (s)",
+    "seconds": "evaluation of these samples (s)",
     "representation_dim": "representation d",
     "compression_rate": "compression d / R³",
 }
@@ -45,8 +45,8 @@ p.sub{color:#666;margin-top:0}p.verdict{background:#f3f6fa;border-left:4px solid
 table{border-collapse:collapse;font-size:.9em}th,td{border:1px solid #ccc;padding:.3em .6em;text-align:right}
 th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}tr.model td{font-weight:600}
 .row{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0;flex:1 1 360px}
-figure img{width:100%;height:auto;border:1px solid #ddd}figcaption{font-size:.9em;color:#444;margin-top:.2em}
-pre{background:#f7f7f7;padding:.8em;overflow:auto;font-size:.8em}p.missing{color:#999;font-style:italic}
+figure img{max-width:100%;max-height:640px;width:auto;height:auto;border:1px solid #ddd}figcaption{font-size:.9em;color:#444;margin-top:.2em}
+table.kv td{text-align:left}pre{background:#f7f7f7;padding:.8em;overflow:auto;font-size:.8em}p.missing{color:#999;font-style:italic}
 """
 
 
@@ -83,7 +83,7 @@ def _table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str], headers: M
 def _pairs(items: Mapping[str, Any]) -> str:
     """A two-column key | value table."""
     rows = "".join(f'<tr><td>{_esc(k)}</td><td data-key="{_esc(k)}">{_esc(_fmt(v))}</td></tr>' for k, v in items.items())
-    return f"<table><tbody>{rows}</tbody></table>"
+    return f'<table class="kv"><tbody>{rows}</tbody></table>'
 
 
 def _figure(caption: str, path: Optional[str | Path]) -> str:
@@ -116,7 +116,10 @@ def report_html(
     cols = ["generator", *[c for c in columns if c != "generator"]]
     classes = ["model", *["baseline"] * (len(rows) - 1)]
     subtitle = " · ".join(_esc(f"{k} {metrics[k]}") for k in ("run_dir", "samples", "split") if metrics.get(k) is not None)
-    n = " · ".join(_esc(f"{metrics[k]} {k.split('_')[1]}") for k in ("num_samples", "num_references") if metrics.get(k) is not None)
+    counts = [f"{metrics[k]} {k.split('_')[1]}" for k in ("num_samples", "num_references") if metrics.get(k) is not None]
+    if metrics.get("novelty_train_rows") is not None:
+        counts.append(f"novelty against {metrics['novelty_train_rows']} training shapes")
+    n = " · ".join(_esc(c) for c in counts)
     parts = [f"<h1>{_esc(title)}</h1>", f'<p class="sub">{subtitle}{" · " if subtitle and n else ""}{n}</p>']
     if metrics.get("novelty_verdict"):
         parts.append(f'<p class="verdict">{_esc(metrics["novelty_verdict"])}</p>')
