@@ -123,6 +123,12 @@ def test_train_then_evaluate_a_run(real, monkeypatch):
     assert again["baselines"] == result["baselines"]
     assert json.loads((base / "eval_again" / "baselines" / "oracle" / "metrics.json").read_text())["mmd_cd"] == pytest.approx(
         result["baselines"]["oracle"]["mmd_cd"])
+    # and each evaluation folder still has every baseline's gallery and its own report.html
+    for out in (run_dir / "eval", base / "eval_again"):
+        assert all((out / "baselines" / k / "gallery.png").stat().st_size > 0 for k in ("oracle", "gaussian"))
+        assert (out / "report.html").read_text().count('src="data:image/png;base64,') == 5  # 3 galleries, 2 novelty pictures
+    assert (base / "eval_again" / "baselines" / "oracle" / "gallery.png").read_bytes() == (
+        run_dir / "eval" / "baselines" / "oracle" / "gallery.png").read_bytes()
 
 
 def test_train_rows_all_adds_the_projected_shapes_never_the_heldout(real):

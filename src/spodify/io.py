@@ -7,6 +7,7 @@ temporary name. The temporary file is removed if writing fails.
 
   atomic_path(path, suffix)     context manager: a temporary path that becomes `path` on success
   atomic_write_text(path, text)
+  atomic_write_bytes(path, data)
   atomic_write_json(path, obj)  strict JSON by default (non-finite floats written as strings)
   atomic_save_npy(path, array)
   read_json(path, default)      a JSON file, or `default` when it is missing or unreadable
@@ -24,7 +25,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-__all__ = ["atomic_path", "atomic_write_text", "atomic_write_json", "atomic_save_npy", "read_json", "json_safe"]
+__all__ = ["atomic_path", "atomic_write_text", "atomic_write_bytes", "atomic_write_json", "atomic_save_npy", "read_json", "json_safe"]
 
 
 def _umask() -> int:
@@ -59,6 +60,14 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
     return Path(path)
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """`data` to `path`; the temporary name keeps path's suffix."""
+    path = Path(path)
+    with atomic_path(path, path.suffix or ".tmp") as tmp:
+        tmp.write_bytes(data)
+    return path
 
 
 def json_safe(obj: Any) -> Any:

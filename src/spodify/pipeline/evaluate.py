@@ -32,7 +32,7 @@ import yaml
 from tqdm.auto import tqdm
 
 from spodify.data.meshio import MESH_SUFFIXES, MeshError, load_mesh
-from spodify.io import atomic_write_json, atomic_write_text
+from spodify.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 METRIC_COLUMNS = ("mmd_cd", "cov_cd", "nna_cd", "jsd")
 QUALITY_COLUMNS = (*METRIC_COLUMNS, "novelty_median", "heldout_novelty_median", "single_component", "watertight", "mean_components", "with_floaters")
@@ -277,6 +277,7 @@ def evaluate_folders(cfg: EvaluateConfig) -> dict[str, Any]:
     return result
 
 
+_ABSENT = object()
 KEY_SETTINGS = ("data.name", "data.num_shapes", "data.heldout_fraction", "data.select", "data.select_n", "encoder.resolution",
                 "encoder.limiter", "d", "train_rows", "batch_size", "trainer.max_steps", "model.width", "model.depth",
                 "guide.enabled", "guide.weight", "ema.gamma", "loss.lambda", "sampler.num_steps", "seed")
@@ -285,12 +286,16 @@ KEY_SETTINGS = ("data.name", "data.num_shapes", "data.heldout_fraction", "data.s
 def run_settings(run_dir: Path) -> tuple[dict[str, Any], Optional[str]]:
     """A run's key settings (dotted key → value, from .hydra/config.yaml, plus its command-line
     overrides) and the composed config's YAML text; empty where the run has no .hydra folder."""
-    from spodify.config import cfg_value
-
     path = run_dir / ".hydra" / "config.yaml"
     text = path.read_text() if path.is_file() else None
     cfg = (yaml.safe_load(text) or {}) if text else {}
-    settings: dict[str, Any] = {k: cfg_value(cfg, k) for k in KEY_SETTINGS if cfg_value(cfg, k) is not None}
+    settings: dict[str, Any] = {}
+    for key in KEY_SETTINGS:
+        node: Any = cfg
+        for part in key.split("."):
+            node = node.get(part, _ABSENT) if isinstance(node, dict) else _ABSENT
+        if node is not _ABSENT:
+            settings[key] = "null" if node is None else node
     overrides = run_overrides(run_dir)
     if overrides:
         settings["command-line overrides"] = " ".join(f"{k}={v}" for k, v in overrides.items())
@@ -421,7 +426,7 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
         atomic_write_json(out / "metrics.json", result)
     eff = {k: extra[k] for k in ("representation_dim", "compression_rate", "train_peak_memory_mb", "it_per_s", "train_duration_s", "inference_s_per_object")}
     write_table([eff], out / "efficiency", columns=list(eff))
-    gallery = sample_dir / gen["gallery"] if gen.get("gallery") and (sample_dir / gen["gallery"]).is_file() and len(gen.get("meshes", [])) >= 1 else None
+    gallery = sample_dir / gen["gallery"] if gen.get("gallery") and (sample_dir / gen["gallery"]).is_file() else None
     galleries = {"model: sample gallery": gallery or _render_gallery(samples, out / "gallery.png", "sample")}
     for kind, row in (result.get("baselines") or {}).items():
         galleries[f"{kind}: gallery"] = out / "baselines" / kind / "gallery.png"
@@ -459,15 +464,6 @@ def evaluate_baselines(artifact, train_alpha: np.ndarray, refs, train, n: int, o
 
 _BASELINE_ROWS: dict[tuple, dict] = {}
 _BASELINE_GALLERIES: dict[tuple, Optional[Path]] = {}  # the gallery.png each baseline row was drawn into first
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> Path:
-    """`data` to `path` through spodify.io's temporary file and rename."""
-    from spodify.io import atomic_path
-
-    with atomic_path(path, path.suffix) as tmp:
-        tmp.write_bytes(data)
-    return path
 
 
 def evaluate(cfg: EvaluateConfig) -> Any:
