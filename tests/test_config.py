@@ -205,6 +205,10 @@ def test_every_problem_is_listed_at_once():
     assert lines[0] == "invalid train config:" and len(lines) == 4
 
 
+def test_reconstruct_may_ask_for_more_features_than_the_basis_has():
+    validate_config(_compose("generate", "mode=reconstruct", "data.num_shapes=20", "d=64"), "generate")  # clipped to the rank, with a note
+
+
 def test_artifact_dir_skips_the_data_and_encoder_checks():
     validate_config(_compose("train", "artifact_dir=/some/artifact", "encoder.limiter=tanhh"), "train")
 
@@ -221,7 +225,6 @@ BAD_GENERATE = [
     (["mode=reconstruct", "d=0"], "d=0 is outside"),
     (["mode=reconstruct", "n_points=0"], "n_points=0 is outside"),
     (["mode=reconstruct", "inputs=/x", "data.select=best"], "data.select='best' is not one of"),
-    (["mode=reconstruct", "data.num_shapes=20", "d=64"], "d=64 exceeds the largest possible basis rank 18"),
     (["guidance_interval=[1.0,0.5]"], "guidance_interval=[1.0, 0.5] needs 0 <= lo <= hi"),
     (["guidance_interval=[1.0]"], "guidance_interval=[1.0] must be two noise levels [lo, hi]"),
 ]

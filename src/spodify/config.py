@@ -760,9 +760,7 @@ def validate_config(cfg: Any, kind: str) -> None:
         _check_generate(c)
         if cfg_value(cfg, "mode") == "reconstruct":  # the basis is built from data + encoder, inputs= or not
             _check_data(c)
-            _check_encoder(c)
-            if cfg_value(cfg, "inputs") is None:
-                _check_d_fits(c)
+            _check_encoder(c)  # not d: reconstruct clips d to the basis rank and says so
         else:
             _check_sampler(c)
     elif kind == "evaluate":
