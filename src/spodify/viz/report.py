@@ -106,7 +106,8 @@ def report_html(
 
     metrics: metrics.json's dict (the model's row; `metrics["baselines"]` the oracle and Gaussian
       rows, each with "generator"); images: caption → PNG path (None or a missing file: a note
-      instead), the galleries first, shown in that order; columns / headers: the table's metric
+      instead), in order, those whose caption names a "gallery" side by side under Galleries, the
+      others under Novelty; columns / headers: the table's metric
       keys and their titles (evaluate.HEADERS); settings: key settings (dotted key → value);
       config_text: the run's composed config (YAML), shown folded.
     """
@@ -139,7 +140,7 @@ def report_html(
         parts += ["<h2>Timings</h2>", _pairs(timings)]
     if settings:
         parts += ["<h2>Settings</h2>", _pairs(settings)]
-    if metrics.get("protocol"):
+    if isinstance(metrics.get("protocol"), Mapping):
         parts += ["<h2>Protocol</h2>", _pairs(dict(metrics["protocol"]))]
     if config_text:
         parts.append(f"<details><summary>The run's composed config</summary><pre>{_esc(config_text)}</pre></details>")
