@@ -84,7 +84,7 @@ def test_the_composed_defaults_are_the_schemas():
 
 def test_default_data_trains_on_every_training_shape_and_paper_data_on_the_fit_rows():
     default = _compose("train")
-    assert (default.data.num_shapes, default.data.select, default.data.select_n, default.train_rows) == (10000, "random", 1000, "all")
+    assert (default.data.num_shapes, default.data.select, default.data.select_n, default.train_rows) == (10000, "random", None, "all")
     assert fit_rank_bound(default.data, default.encoder) == 1000  # the basis stays the paper's n = 1000
     paper = _compose("train", "experiment=paper_data")
     assert (paper.data.num_shapes, paper.data.select, paper.train_rows) == (1000, "all", "fit")
@@ -144,10 +144,28 @@ BAD_TRAIN = [
     (["data.source=foldr"], "data.source='foldr' is not one of: procedural, folder, shapenet, modelnet"),
     (["data.family=boats"], "data.family='boats' is not one of: chairs, airplanes"),
     (["data.select=best"], "data.select='best' is not one of: all, random, cluster"),
-    (["data.select=random", "data.select_n=null"], "data.select_n=None must be an integer"),
     (["data.test_fraction=1.0"], "data.test_fraction=1.0 is outside the allowed range [0.0, 1.0)"),
     (["data.validation_fraction=-0.1"], "data.validation_fraction=-0.1 is outside the allowed range [0.0, 1.0)"),
     (["data.validation_fraction=0.5", "data.test_fraction=0.5"], "data.validation_fraction=0.5 + data.test_fraction=0.5 must stay below 1"),
+    (["data.select=random", "data.select_n=0"], "data.select_n=0 is outside the allowed range [1, inf]"),
+    (["data.num_shapes=64", "d=32", "data.select_n=1000"],
+     "data.select_n=1000 exceeds the 52 training candidates (64 shapes, data.validation_fraction=0.1 and "
+     "data.test_fraction=0.1 hold out 12): set data.select_n <= 52"),
+    (["data.num_shapes=64", "data.select=cluster", "data.select_n=53", "d=16"], "data.select_n=53 exceeds the 52 training candidates"),
+    (["data.num_shapes=64"], "d=512 exceeds the largest possible basis rank 52: data 'chairs' has 64 shapes; "
+                             "data.validation_fraction=0.1 and data.test_fraction=0.1 hold out 12, the basis is fitted on the rest "
+                             "(encoder.max_rank=1000). Choose d <= 52, or set data.num_shapes >= 640."),
+    (["d=600", "data.select_n=500"], "Choose d <= 500, or raise data.select_n to >= 600."),
+    (["d=1200", "encoder.max_rank=2000"], "set data.select_n >= 1200 (null selects at most 1000)"),
+    (["d=1200"], "Choose d <= 1000, or raise encoder.max_rank to >= 1200."),
+    (["data=folder", "data.root=/nowhere", "d=1200"], "d=1200 exceeds encoder.max_rank=1000"),
+    (["data.num_shapes=3", "data.validation_fraction=0.5", "data.test_fraction=0.4", "d=1"],
+     "data.validation_fraction=0.5 and data.test_fraction=0.4 hold out 3: all 3 shapes"),
+    (["optim.decay_steps=100", "trainer.max_steps=-1"], "optim.decay_steps=100 needs trainer.max_steps > 0"),
+    (["optim.warmup_steps=30", "optim.decay_steps=80", "trainer.max_steps=100"],
+     "optim.warmup_steps=30 + optim.decay_steps=80 exceed trainer.max_steps=100"),
+    (["sampler.S_min=2", "sampler.S_max=1"], "sampler.S_min=2.0 must not exceed sampler.S_max=1.0"),
+    (["guide.sigma_lo=2", "guide.sigma_hi=1"], "guide.sigma_lo=2.0 must not exceed guide.sigma_hi=1.0"),
     (["data.num_shapes=0"], "data.num_shapes=0 is outside"),
     (["d=0"], "d=0 is outside the allowed range [1, inf]"),
     (["train_rows=every"], "train_rows='every' is not one of: fit, all"),
@@ -191,6 +209,10 @@ def test_every_problem_is_listed_at_once():
     assert lines[0] == "invalid train config:" and len(lines) == 4
 
 
+def test_reconstruct_may_ask_for_more_features_than_the_basis_has():
+    validate_config(_compose("generate", "mode=reconstruct", "data.num_shapes=20", "d=64"), "generate")  # clipped to the rank, with a note
+
+
 def test_artifact_dir_skips_the_data_and_encoder_checks():
     validate_config(_compose("train", "artifact_dir=/some/artifact", "encoder.limiter=tanhh"), "train")
 
@@ -207,6 +229,8 @@ BAD_GENERATE = [
     (["mode=reconstruct", "d=0"], "d=0 is outside"),
     (["mode=reconstruct", "n_points=0"], "n_points=0 is outside"),
     (["mode=reconstruct", "inputs=/x", "data.select=best"], "data.select='best' is not one of"),
+    (["guidance_interval=[1.0,0.5]"], "guidance_interval=[1.0, 0.5] needs 0 <= lo <= hi"),
+    (["guidance_interval=[1.0]"], "guidance_interval=[1.0] must be two noise levels [lo, hi]"),
 ]
 
 
@@ -225,6 +249,7 @@ def test_bad_generate_settings_are_named(overrides, message):
     (["emd_method=hungarian"], "emd_method='hungarian' is not one of: auction, exact, sinkhorn"),
     (["emd_eps=0"], "emd_eps=0.0 is outside the allowed range (0.0, inf]"),
     (["emd_eps=-1e-3"], "emd_eps=-0.001 is outside the allowed range (0.0, inf]"),
+    (["guidance_interval=[2,1]"], "guidance_interval=[2.0, 1.0] needs 0 <= lo <= hi"),
 ])
 def test_bad_evaluate_settings_are_named(overrides, message):
     with pytest.raises(ConfigError) as err:

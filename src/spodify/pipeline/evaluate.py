@@ -13,6 +13,10 @@ searches every training row of the run (fit, and projected with train_rows=all) 
 default, and reads the samples' distances against two reference points: the oracle's
 (training shapes decoded: what copies score) and the references' own (new shapes from
 the same distribution); `spodify.metrics.novelty_verdict` puts that in one sentence.
+
+Beside metrics.{json,csv,md} and the PNGs, evaluate_run and evaluate_folders write report.html
+(`spodify.viz.report`): the table with the baseline rows, the galleries, the novelty pictures,
+the run's settings and timings, in one file that opens from disk.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ import yaml
 from tqdm.auto import tqdm
 
 from spodify.data.meshio import MESH_SUFFIXES, MeshError, load_mesh
-from spodify.io import atomic_save_npy, atomic_write_json, atomic_write_text
+from spodify.io import atomic_save_npy, atomic_write_bytes, atomic_write_json, atomic_write_text
 
 METRIC_COLUMNS = ("mmd_cd", "cov_cd", "nna_cd", "jsd")
 QUALITY_COLUMNS = (*METRIC_COLUMNS, "novelty_median", "novelty_ratio", "single_component", "watertight", "mean_components", "with_floaters")
@@ -332,13 +336,79 @@ def evaluate_folders(cfg: EvaluateConfig) -> dict[str, Any]:
         atomic_write_json(out / "metrics.json", result)
         write_table([result], out / "metrics", columns=[c for c in QUALITY_COLUMNS if c in result],
                     caption=f"Verdict: {result['novelty_verdict']['sentence']}")
+    gallery = _render_gallery(samples, out / "gallery.png", "sample")
+    write_report(out, result, {"samples: gallery": gallery})
     _print(out)
     return result
+
+
+_ABSENT = object()
+KEY_SETTINGS = ("data.name", "data.num_shapes", "data.validation_fraction", "data.test_fraction", "data.select", "data.select_n", "encoder.resolution",
+                "encoder.limiter", "d", "train_rows", "batch_size", "trainer.max_steps", "model.width", "model.depth",
+                "guide.enabled", "guide.weight", "ema.gamma", "loss.lambda", "sampler.num_steps", "seed")
+
+
+def run_settings(run_dir: Path) -> tuple[dict[str, Any], Optional[str]]:
+    """A run's key settings (dotted key → value, from .hydra/config.yaml, plus its command-line
+    overrides) and the composed config's YAML text; empty where the run has no .hydra folder."""
+    path = run_dir / ".hydra" / "config.yaml"
+    text = path.read_text() if path.is_file() else None
+    cfg = (yaml.safe_load(text) or {}) if text else {}
+    settings: dict[str, Any] = {}
+    for key in KEY_SETTINGS:
+        node: Any = cfg
+        for part in key.split("."):
+            node = node.get(part, _ABSENT) if isinstance(node, dict) else _ABSENT
+        if node is not _ABSENT:
+            settings[key] = "null" if node is None else node
+    overrides = run_overrides(run_dir)
+    if overrides:
+        settings["command-line overrides"] = " ".join(f"{k}={v}" for k, v in overrides.items())
+    return settings, text
+
+
+def write_report(out: Path, result: dict[str, Any], galleries: dict[str, Optional[Path]], run_dir: Optional[Path] = None) -> Optional[Path]:
+    """<out>/report.html (spodify.viz.report), written atomically; a report that cannot be built
+    is reported, never raised (metrics.json and the tables are written by then)."""
+    from spodify.viz.report import report_html
+
+    try:
+        settings, config_text = run_settings(run_dir) if run_dir is not None else ({}, None)
+        for k in ("guidance", "guidance_interval", "artifact"):
+            if result.get(k) is not None:
+                settings[k] = result[k]
+        images = {**galleries, "novelty: distance to the nearest training shape": out / "novelty.png",
+                  "novelty: the most and least novel samples beside their nearest training shape": out / "novelty_pairs.png"}
+        columns = [c for c in QUALITY_COLUMNS if c in result]
+        title = f"SpoDify evaluation: {run_dir.name}" if run_dir is not None else "SpoDify evaluation"
+        text = report_html(result, images, columns, HEADERS, settings, config_text, title=title)
+        return atomic_write_text(out / "report.html", text)
+    except Exception as exc:  # noqa: BLE001 — the numbers are in metrics.json whatever the page does
+        print(f"[evaluate] no report.html: {type(exc).__name__}: {exc}")
+        return None
+
+
+def _render_gallery(meshes: Sequence[trimesh.Trimesh | None], path: Path, label: str, n: int = 16) -> Optional[Path]:
+    """The first n meshes in a 4-column grid (spodify.viz.render), as generate.py draws samples; None
+    where this machine cannot render (the numbers still stand)."""
+    from spodify.viz.render import render_meshes
+
+    shown = list(meshes[:n])
+    if not shown:
+        return None
+    try:
+        render_meshes(shown, path, ncols=4, titles=[f"{label} {i}" for i in range(len(shown))])
+        return path
+    except Exception as exc:  # noqa: BLE001 — a missing renderer must not lose the metrics
+        print(f"[evaluate] no {label} gallery: {type(exc).__name__}: {exc}")
+        return None
 
 
 def _print(out: Path) -> None:
     print((out / "metrics.md").read_text())
     print(f"[evaluate] wrote {out}/metrics.json, metrics.csv, metrics.md")
+    if (out / "report.html").is_file():
+        print(f"[evaluate] open {(out / 'report.html').resolve()} in a browser: the tables, galleries and settings in one page")
 
 
 def _sort_value(v: Any) -> tuple:
@@ -504,6 +574,11 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
     atomic_write_json(out / "metrics.json", result)
     eff = {k: extra[k] for k in ("representation_dim", "compression_rate", "train_peak_memory_mb", "it_per_s", "train_duration_s", "inference_s_per_object")}
     write_table([eff], out / "efficiency", columns=list(eff))
+    gallery = sample_dir / gen["gallery"] if gen.get("gallery") and (sample_dir / gen["gallery"]).is_file() else None
+    galleries = {"model: sample gallery": gallery or _render_gallery(samples, out / "gallery.png", "sample")}
+    for kind, row in (result.get("baselines") or {}).items():
+        galleries[f"{kind}: gallery"] = out / "baselines" / kind / "gallery.png"
+    write_report(out, result, galleries, run_dir)
     _print(out)
     print((out / "efficiency.md").read_text())
     print("[evaluate] seconds per stage: " + ", ".join(f"{k} {v:.1f}" for k, v in timer.seconds.items()) + f"; total {result['seconds']:.1f}")
@@ -557,8 +632,12 @@ def evaluate_baselines(artifact, train_alpha: np.ndarray, ref_pc: np.ndarray, tr
                               {"generator": kind, "split": cfg.split, "d": int(train_alpha.shape[1])},
                               ref_pc=ref_pc, train_pc=train_pc, train_mesh=train_mesh)
             _BASELINE_ROWS[key] = {k: v for k, v in r.items() if k != "protocol"}
+            _BASELINE_GALLERIES[key] = _render_gallery(meshes, out / "baselines" / kind / "gallery.png", kind)
         else:
             atomic_write_json(out / "baselines" / kind / "metrics.json", _BASELINE_ROWS[key])
+            first = _BASELINE_GALLERIES.get(key)
+            if first is not None and first.is_file() and first != out / "baselines" / kind / "gallery.png":
+                atomic_write_bytes(out / "baselines" / kind / "gallery.png", first.read_bytes())
         rows[kind] = _BASELINE_ROWS[key]
     return rows
 
@@ -568,6 +647,7 @@ def _digest(a: np.ndarray) -> str:
 
 
 _BASELINE_ROWS: dict[tuple, dict] = {}
+_BASELINE_GALLERIES: dict[tuple, Optional[Path]] = {}  # the gallery.png each baseline row was drawn into first
 
 
 def evaluate(cfg: EvaluateConfig) -> Any:
