@@ -1,26 +1,29 @@
 #!/usr/bin/env bash
-# The main job end to end on the embedded default data, sized for a laptop CPU:
-# prepare (encode + SVD) → reconstruct → train → generate (+ gallery) → evaluate.
-# Usage: scripts/demo.sh [python]   (make demo passes the project's venv)
+# The main job end to end on the embedded default data, sized for a laptop CPU (~10 minutes on two
+# cores; the size is measured in docs/performance.md, "make demo"):
+# prepare (encode + SVD) → reconstruct → train → generate (+ gallery) → evaluate (+ report.html).
+# It is the default run made smaller where that is cheap — fewer chairs (3000, so 2400 training
+# rows on a basis of 1000), fewer steps — and the same where it makes chairs: every training row
+# projected and trained on, the default network with its autoguidance guide, the power EMA, batch 64.
+# Usage: scripts/demo.sh [python]   (make demo passes the project's venv); DEMO_* variables resize it.
 set -euo pipefail
 PY=${1:-python}
 OUT=${DEMO_DIR:-outputs/demo}
-N=${DEMO_SHAPES:-300}
-STEPS=${DEMO_STEPS:-6000}
-D=${DEMO_D:-128}
-COMMON="data.num_shapes=$N data.select=all data.select_n=null encoder.resolution=64"   # the basis on every non-held-out shape
+N=${DEMO_SHAPES:-3000}
+STEPS=${DEMO_STEPS:-8000}
+REFS=${DEMO_REFERENCES:-200}
+COMMON="data.num_shapes=$N paths.cache_dir=${DEMO_CACHE:-.cache}"   # data=chairs: 10 % validation, 10 % test, basis on min(1000, rest)
 
-echo "== 1/4 prepare + reconstruct: $N procedural chairs at 64³ → basis; 24 fit + 24 held-out shapes rebuilt from d=$D features"
-$PY generate.py mode=reconstruct $COMMON d=$D max_shapes=24 out_dir=$OUT/reconstruct
+echo "== 1/4 prepare + reconstruct: $N procedural chairs at 64³ → spectral basis; 4 shapes per split rebuilt from d=512 features"
+$PY generate.py mode=reconstruct $COMMON d=512 max_shapes=4 n_points=20000 out_dir=$OUT/reconstruct
 
-echo "== 2/4 train: EDM on d=$D spectral features, $STEPS steps"
-# guide.enabled=false: the demo's denoiser is already mlp_small, the size of the default guide (a guide must be weaker)
-$PY train.py $COMMON d=$D trainer.max_steps=$STEPS model=mlp_small guide.enabled=false train_rows=fit num_threads=1 hydra.run.dir=$OUT/train
+echo "== 2/4 train: EDM on d=512 spectral features of every training chair, $STEPS steps (guide beside it)"
+$PY train.py $COMMON trainer.max_steps=$STEPS monitor.preview_every_n_steps=$((STEPS / 2)) hydra.run.dir=$OUT/train
 
 echo "== 3/4 generate: 16 new chairs + gallery.png"
 $PY generate.py run_dir=$OUT/train num_samples=16
 
-echo "== 4/4 evaluate: MMD / COV / 1-NNA / JSD against held-out chairs"
-$PY evaluate.py run_dir=$OUT/train
+echo "== 4/4 evaluate: MMD / COV / 1-NNA / JSD / novelty on $REFS test chairs, with the oracle and Gaussian rows"
+$PY evaluate.py run_dir=$OUT/train max_references=$REFS
 
 echo "Done. Open $OUT/train/eval/report.html in a browser (metrics with the baselines, galleries, settings); tensorboard --logdir $OUT"

@@ -221,3 +221,23 @@ def test_baseline_generator_from_a_run(run, tmp_path, kind):
     assert res["num_valid"] == sum(1 for m in res["meshes"] if m)
     with pytest.raises(ValueError, match="mode=sample"):
         run_generate(gen_cfg(run["run_dir"], baseline=kind, mode="interpolate"))
+
+
+def test_samples_key_names_everything_that_makes_the_samples(run):
+    """samples_key changes with the weights, the count, the batch, the seed, every sampler setting and
+    the guidance; and only with those (the same inputs give the same key)."""
+    from spodify.pipeline.generate import samples_key
+
+    gen, _ = load_model(find_checkpoint(run["run_dir"]), device="cpu")
+    base = samples_key(gen, 16, 64, 0, dict(gen.sampler))
+    assert samples_key(gen, 16, 64, 0, {}) == base == samples_key(load_model(find_checkpoint(run["run_dir"]), "cpu")[0], 16, 64, 0)
+    others = {samples_key(gen, 17, 64, 0), samples_key(gen, 16, 32, 0), samples_key(gen, 16, 64, 1),
+              samples_key(gen, 16, 64, 0, {"num_steps": 8}), samples_key(gen, 16, 64, 0, {"S_churn": 1.0}),
+              samples_key(gen, 16, 64, 0, {"sigma_max": 40.0})}
+    assert len(others) == 6 and base not in others
+    with torch.no_grad():
+        next(gen.net.parameters()).view(-1)[0] += 1e-3  # another checkpoint: the same settings, other weights
+    assert samples_key(gen, 16, 64, 0) != base
+    gen.guidance_interval = (0.0, 2.0)
+    assert samples_key(gen, 16, 64, 0) not in (base,)
+

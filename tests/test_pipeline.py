@@ -6,6 +6,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
+import trimesh
 from omegaconf import OmegaConf
 
 from spodify.config import DataConfig, EncoderConfig, TrainConfig
@@ -108,7 +109,7 @@ def test_train_then_evaluate_a_run(real, monkeypatch):
     for name, row in result["baselines"].items():
         assert row["num_samples"] == 6 and row["num_references"] == 6 and row["generator"] == name
         assert (run_dir / "eval" / "baselines" / name / "metrics.json").exists()
-    table = (run_dir / "eval" / "metrics.md").read_text().splitlines()
+    table = [line for line in (run_dir / "eval" / "metrics.md").read_text().splitlines() if line.startswith("|")]
     assert [line.split("|")[1].strip() for line in table[2:]] == ["model", "oracle", "gaussian"]
     # held-out shapes' own distance to the training set, beside the samples'
     assert result["heldout_novelty_median"] > 0 and result["novelty_ratio"] == pytest.approx(
@@ -176,3 +177,87 @@ def test_evaluate_samples_a_guided_run_at_the_asked_weight(real):
         assert gen["guidance"] == result["guidance"] == (2.5 if w is None else w)
         runs[w] = np.load(run_dir / "samples" / "alpha.npy")
     assert not np.allclose(runs[None], runs[1.0])
+
+
+def _tiny_run(art, run_dir, steps: int = 40):
+    cfg = OmegaConf.structured(TrainConfig)
+    cfg.artifact_dir, cfg.d, cfg.batch_size = str(art.root), 8, 8
+    cfg.model = OmegaConf.merge(cfg.model, {"width": 32, "depth": 1, "emb_dim": 16})
+    cfg.guide.enabled = False
+    cfg.monitor.preview_every_n_steps = 0
+    cfg.trainer.merge_with({"max_steps": steps, "val_check_interval": steps, "accelerator": "cpu", "enable_progress_bar": False})
+    train(cfg, run_dir=run_dir)
+    return run_dir
+
+
+@pytest.mark.slow
+def test_evaluate_reuses_samples_and_clouds_only_when_made_the_same_way(real, monkeypatch, tmp_path):
+    """evaluate.py draws the run's samples again when anything in samples_key differs (here the seed)
+    and reuses them otherwise; the training and reference clouds come from the content-keyed cache on
+    a second evaluation (no mesh is loaded); split=validation scores the validation shapes."""
+    import spodify.pipeline.evaluate as ev
+
+    art, base = real
+    run_dir = _tiny_run(art, tmp_path / "run")
+    kw = dict(run_dir=str(run_dir), n_points=128, progress=False, device="cpu", baselines=False, cache_dir=str(tmp_path / "cache"))
+    gen_json = run_dir / "samples" / "generation.json"
+    first = evaluate(EvaluateConfig(out_dir=str(tmp_path / "e0"), **kw))
+    made = json.loads(gen_json.read_text())
+    assert made["samples_key"] == first["samples_key"] and made["num_samples"] == first["num_references"] == 6
+    assert set(first["stage_seconds"]) >= {"load", "sampling", "point clouds", "metrics", "novelty"}
+    stamp = gen_json.stat().st_mtime_ns
+
+    def no_meshes(*a, **k):
+        raise AssertionError("source meshes loaded although their clouds are cached")
+
+    monkeypatch.setattr(ev, "_source_meshes", no_meshes)
+    monkeypatch.setattr(ev, "_lazy_meshes", lambda artifact, ids: (lambda i: trimesh.creation.box()))
+    again = evaluate(EvaluateConfig(out_dir=str(tmp_path / "e1"), **kw))
+    assert gen_json.stat().st_mtime_ns == stamp  # the same samples
+    assert again["mmd_cd"] == first["mmd_cd"] and again["novelty_median"] == first["novelty_median"]
+    monkeypatch.undo()
+    other = evaluate(EvaluateConfig(out_dir=str(tmp_path / "e2"), seed=5, novelty_train=0, **kw))
+    assert other["samples_key"] != first["samples_key"] and json.loads(gen_json.read_text())["seed"] == 5  # drawn again
+    valid = evaluate(EvaluateConfig(out_dir=str(tmp_path / "e3"), split="validation", novelty_train=0, **kw))
+    assert valid["split"] == "validation" and valid["num_references"] == len(art.split_ids("validation")) == 6
+    assert "References: the validation split (6 shapes" in (tmp_path / "e3" / "metrics.md").read_text()
+
+
+@pytest.mark.slow
+def test_novelty_of_copies_and_of_the_oracle_against_every_training_row(real, tmp_path):
+    """The copy test on an artifact: each oracle sample (a training row decoded) is at most its own
+    reconstruction error away from the training set — its source is among the rows novelty searches —
+    and copies and the oracle sit well below the test shapes' own novelty."""
+    from spodify.encoder.decode import decode_features
+    from spodify.metrics import novelty
+    from spodify.pipeline.evaluate import _source_meshes, pointclouds
+
+    art, base = real
+    alpha, ids = art.training_rows(art.rank, include_projected=True)
+    sources = _source_meshes(art.meta, ids, "training", progress=False)
+    T, _ = pointclouds(sources, 1024, 11, "unit_cube", "t")
+    copies, _ = pointclouds(sources, 1024, 12, "unit_cube", "c")  # the same shapes sampled afresh
+    oracle_meshes = decode_features(alpha, art, progress=False)
+    O, keep = pointclouds(oracle_meshes, 1024, 13, "unit_cube", "o")
+    tests_pc, _ = pointclouds(_source_meshes(art.meta, art.split_ids("test"), "test", progress=False), 1024, 14, "unit_cube", "r")
+    d_copy, d_oracle = novelty(copies, T, progress=False), novelty(O, T, progress=False)
+    d_test = novelty(tests_pc, T, progress=False)["distances"]
+    from spodify.metrics import chamfer_distance
+
+    recon = np.array([chamfer_distance(O[k], T[i]) for k, i in enumerate(keep)])
+    assert np.all(d_oracle["distances"] <= recon * (1 + 1e-5) + 1e-9)  # nearest is at most its own source
+    assert np.median(d_copy["distances"]) < np.median(d_oracle["distances"]) < 0.5 * np.median(d_test)
+    assert np.mean(d_copy["indices"] == np.arange(len(ids))) > 0.9  # a copy's nearest is its own source
+
+
+def test_source_clouds_do_not_depend_on_the_worker_count(real, monkeypatch):
+    """evaluate's clouds of source meshes, loaded in processes by chunks, equal the serial path's."""
+    import spodify.pipeline.evaluate as ev
+
+    art, _ = real
+    monkeypatch.setattr(ev, "CLOUD_CHUNK", 4)  # 18 training shapes: five chunks
+    ids = art.training_rows(8, include_projected=True)[1]
+    serial, keep = ev.pointclouds(ev._source_meshes(art.meta, ids, "t", progress=False), 256, 7, "unit_cube", "t")
+    for workers in (1, 2):
+        clouds, kept = ev._source_clouds(art.meta, ids, EvaluateConfig(n_points=256, workers=workers, progress=False), 7, "t")
+        assert kept == keep and np.array_equal(clouds, serial)

@@ -79,6 +79,8 @@ class EvaluateConfig:
     baselines: with run_dir, also score the oracle (training shapes decoded through the same
     basis) and a Gaussian fitted to the training α on the same references (spodify.baselines);
     chamfer_threads: CPU threads of the Chamfer engine (None: all CPUs of this process);
+    workers: processes that load and sample the source meshes of a run's references and training
+    shapes (None: the CPUs of this process; the clouds do not depend on it);
     guidance: with run_dir, the autoguidance weight to sample with (None: the run's guide.weight;
     1: the main network alone), guidance_interval: [lo, hi], the σ range where it applies (None:
     the run's guide.sigma_lo/hi); samples drawn at another weight or interval are drawn again;
@@ -98,6 +100,7 @@ class EvaluateConfig:
     novelty_train: Optional[int] = None
     baselines: bool = True
     chamfer_threads: Optional[int] = None
+    workers: Optional[int] = None
     guidance: Optional[float] = None
     guidance_interval: Optional[list[float]] = None
     n_points: int = 2048
@@ -491,11 +494,52 @@ def artifact_clouds(artifact, ids: Sequence[str], cfg: EvaluateConfig, seed: int
         clouds = np.load(npy)
         if clouds.shape == (len(kept), cfg.n_points, 3):
             return clouds, list(kept)
-    meshes = _source_meshes(artifact.meta, ids, desc, cfg.progress)
-    clouds, kept = pointclouds(meshes, cfg.n_points, seed, cfg.normalization, f"points: {desc}")
+    clouds, kept = _source_clouds(artifact.meta, list(ids), cfg, seed, desc)
     atomic_save_npy(npy, clouds)
     atomic_write_json(index, {"kept": list(kept), "num_ids": len(ids)})  # last: the pair is complete
     return clouds, list(kept)
+
+
+CLOUD_CHUNK = 64  # source meshes per worker task
+
+
+def _cloud_chunk(meta: dict, ids: list[str], start: int, n_points: int, seed: int, normalization: str) -> tuple[np.ndarray, list[int]]:
+    """Worker: clouds of the source meshes ids (the j-th sampled with seed + start + j) and their
+    indices start + j; shapes that cannot be loaded are left out (and reported)."""
+    import contextlib
+    import io as _io
+
+    with contextlib.redirect_stderr(_io.StringIO()):  # one bar for the whole set, not one per chunk
+        meshes = _source_meshes(meta, ids, "source meshes", progress=False)
+        clouds, keep = pointclouds(meshes, n_points, seed + start, normalization, "")
+    return clouds, [start + k for k in keep]
+
+
+def _source_clouds(meta: dict, ids: list[str], cfg: EvaluateConfig, seed: int, desc: str) -> tuple[np.ndarray, list[int]]:
+    """Clouds of the source meshes of ids, loaded and sampled in cfg.workers processes (chunks of
+    CLOUD_CHUNK); the same clouds as `pointclouds(_source_meshes(...), ..., seed, ...)` whatever the
+    worker count (mesh i is sampled with seed + i)."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    workers = int(cfg.workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+    chunks = [(ids[a : a + CLOUD_CHUNK], a) for a in range(0, len(ids), CLOUD_CHUNK)]
+    parts: list[tuple[np.ndarray, list[int]]] = []
+    with tqdm(total=len(ids), desc=f"points: {desc}", unit="mesh", disable=not cfg.progress) as bar:
+        if workers <= 1 or len(chunks) <= 1:
+            for chunk, a in chunks:
+                parts.append(_cloud_chunk(meta, chunk, a, cfg.n_points, seed, cfg.normalization))
+                bar.update(len(chunk))
+        else:
+            with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=get_context("fork")) as pool:
+                futures = [pool.submit(_cloud_chunk, meta, chunk, a, cfg.n_points, seed, cfg.normalization) for chunk, a in chunks]
+                for (chunk, _), fut in zip(chunks, futures):
+                    parts.append(fut.result())
+                    bar.update(len(chunk))
+    kept = [k for _, keep in parts for k in keep]
+    clouds = np.concatenate([c for c, _ in parts if len(c)]) if kept else np.zeros((0, cfg.n_points, 3), np.float32)
+    return clouds.astype(np.float32), kept
 
 
 def _samples_for(generator, artifact, sample_dir: Path, n: int, cfg: EvaluateConfig) -> dict:
