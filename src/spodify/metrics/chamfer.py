@@ -58,6 +58,7 @@ import hashlib
 import math
 import os
 import shutil
+from collections import OrderedDict
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
@@ -70,7 +71,8 @@ from tqdm.auto import tqdm
 
 from spodify.device import resolve_device
 
-__all__ = ["CloudIndex", "chamfer_distance", "cloud_index", "default_threads", "nearest_chamfer", "pairwise_chamfer", "pairwise_emd"]
+__all__ = ["CloudGrid", "CloudIndex", "NearestStats", "chamfer_distance", "chamfer_lower_bound", "cloud_grid", "cloud_index",
+           "default_threads", "nearest_chamfer", "pairwise_chamfer", "pairwise_emd"]
 
 ArrayLike = np.ndarray | torch.Tensor
 
@@ -339,84 +341,303 @@ def _kd_matrix(
     return out
 
 
+# --------------------------------------------------------------------------- #
+# grid lower bound and the bounded nearest-neighbour search
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class CloudGrid:
+    """The data of :func:`chamfer_lower_bound` for ``N`` clouds on a ``G^3`` grid of the
+    unit cube ``[-0.5, 0.5]^3`` (cells of side ``1 / G``; the border cells extend to
+    infinity outwards, so every point of any cloud lies in exactly one cell's box).
+
+    Attributes:
+        cells: ``(N, C)`` int32, the occupied cells of each cloud (id ``(i G + j) G + k``
+            for the cell ``[-0.5 + i / G, -0.5 + (i + 1) / G) x ...``), ascending; only
+            the first ``ncell[n]`` of row n are used.
+        counts: ``(N, C)`` float64, the cloud's points in each of those cells.
+        ncell: ``(N,)`` int64.
+        ell: ``(N, G^3)`` float32, for every cell c a lower bound of
+            ``min_{x in box(c)} min_{b in cloud} |x - b|^2`` (squared length units; 0 for
+            an occupied cell), below the exact value despite rounding (see
+            :func:`spodify.metrics.nn_kernels.grid_sketch`).
+        n_points: points per cloud ``P``.
+    """
+
+    cells: np.ndarray
+    counts: np.ndarray
+    ncell: np.ndarray
+    ell: np.ndarray
+    n_points: int
+
+    def __len__(self) -> int:
+        return int(self.ell.shape[0])
+
+    @property
+    def G(self) -> int:
+        return int(round(self.ell.shape[1] ** (1 / 3)))
+
+    def __getitem__(self, sel: slice | np.ndarray) -> CloudGrid:
+        if isinstance(sel, (int, np.integer)):
+            raise TypeError("index a CloudGrid with a slice or an index array")
+        return CloudGrid(self.cells[sel], self.counts[sel], self.ncell[sel], self.ell[sel], self.n_points)
+
+
+_GRID_CACHE: OrderedDict[tuple[str, int], CloudGrid] = OrderedDict()  # content digest -> grid, a few sets
+_GRID_CACHE_SIZE = 4
+
+
+def cloud_grid(X: ArrayLike | CloudIndex, G: int | None = None, threads: int | None = None,
+               cache: bool = True) -> CloudGrid:
+    """The grid bound's data of every cloud of ``X`` (clouds or their :func:`cloud_index`).
+
+    ``G``: cells per axis, a power of two (default ``nn_kernels.GRID`` = 16: 4096 cells,
+    16 KiB of ``ell`` per cloud). Cost per cloud: a nearest-neighbour search down the
+    cloud's tree from every empty cell. ``cache``: keep the last few results in memory
+    keyed by the clouds' content (novelty searches the same training set once per
+    generator). ``threads``: worker threads over chunks of clouds; the result does not
+    depend on it.
+    """
+    from . import nn_kernels
+
+    G = int(G or nn_kernels.GRID)
+    if G < 1 or G & (G - 1) or G > 64:
+        raise ValueError(f"G must be a power of two between 1 and 64, got {G}")
+    ix = cloud_index(X, threads)
+    key = (ix.digest(), G) if cache else None
+    if key is not None and key in _GRID_CACHE:
+        _GRID_CACHE.move_to_end(key)
+        return _GRID_CACHE[key]
+    n, p = len(ix), ix.n_points
+    c = min(p, G**3)
+    cells = np.zeros((n, c), dtype=np.int32)
+    counts = np.zeros((n, c), dtype=np.float64)
+    ncell = np.zeros(n, dtype=np.int64)
+    ell = np.empty((n, G**3), dtype=np.float32)
+    chunks = [slice(s, s + 64) for s in range(0, n, 64)]
+    run = lambda sl: nn_kernels.grid_sketch(ix.pts[sl], ix.nodes[sl], ix.starts, G, cells[sl], counts[sl],  # noqa: E731
+                                            ncell[sl], ell[sl])
+    workers = max(1, min(int(threads or default_threads()), len(chunks)))
+    if workers == 1:
+        for sl in chunks:
+            run(sl)
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(run, chunks))
+    grid = CloudGrid(cells, counts, ncell, ell, p)
+    if key is not None:
+        _GRID_CACHE[key] = grid
+        while len(_GRID_CACHE) > _GRID_CACHE_SIZE:
+            _GRID_CACHE.popitem(last=False)
+    return grid
+
+
+def chamfer_lower_bound(X: ArrayLike | CloudIndex | CloudGrid, Y: ArrayLike | CloudIndex | CloudGrid,
+                        G: int | None = None) -> np.ndarray:
+    """``(N, M)`` float64 lower bounds of ``CD(X_i, Y_j)`` (squared length units)::
+
+        LB(A, B) = sum_c h_A(c) ell_B(c) + sum_c h_B(c) ell_A(c)
+
+    with ``h_A(c)`` the share of A's points in cell c and ``ell`` of :class:`CloudGrid`.
+    Valid for any clouds, inside the unit cube or not: every point a of A lies in the
+    (extended) box of its cell c, so ``min_b |a - b|^2 >= ell_B(c)``, and the mean over A
+    is at least ``sum_c h_A(c) ell_B(c)``; likewise the other direction. The float64
+    dot products of non-negative terms are within ``P 2^-53`` relative of their exact
+    value (see :func:`nearest_chamfer` for the margin). Cost: one gather-multiply per
+    occupied cell of either cloud (a few hundred for a 2048-point surface at G = 16).
+    """
+    from . import nn_kernels
+
+    gx = X if isinstance(X, CloudGrid) else cloud_grid(X, G)
+    gy = Y if isinstance(Y, CloudGrid) else cloud_grid(Y, G)
+    if gx.ell.shape[1] != gy.ell.shape[1]:
+        raise ValueError("the two grids have different resolutions")
+    out = np.empty((len(gx), len(gy)))
+    nn_kernels.grid_bounds(gx.cells, gx.counts, gx.ncell, gx.ell, float(gx.n_points), gy.cells, gy.counts, gy.ncell,
+                           gy.ell, float(gy.n_points), np.arange(len(gx), dtype=np.int64), out)
+    return out
+
+
+@dataclass
+class NearestStats:
+    """Work of one :func:`nearest_chamfer` call.
+
+    Attributes:
+        queries: clouds of X; candidates: pairs searched over (``N x M``, less ``N``
+            with ``exclude_self``); computed: pairs run through the exact kernel (in full
+            or stopped early above the best so far); pruned: pairs never touched (their
+            lower bound exceeded the best); distances: point-point distances computed;
+            resumed: queries read back from ``resume_dir``, whose counts are those of the
+            run that computed them; seconds: wall time of the call.
+    """
+
+    queries: int = 0
+    candidates: int = 0
+    computed: int = 0
+    pruned: int = 0
+    distances: int = 0
+    resumed: int = 0
+    seconds: float = 0.0
+
+    @property
+    def pruned_share(self) -> float:
+        return self.pruned / self.candidates if self.candidates else 0.0
+
+    def __add__(self, other: NearestStats) -> NearestStats:
+        return NearestStats(*(getattr(self, f) + getattr(other, f) for f in
+                              ("queries", "candidates", "computed", "pruned", "distances", "resumed", "seconds")))
+
+    def as_dict(self) -> dict[str, float]:
+        return {"queries": self.queries, "candidates": self.candidates, "computed": self.computed,
+                "pruned": self.pruned, "distances": self.distances, "resumed": self.resumed, "seconds": self.seconds}
+
+
+KEEP = 1.0 - 1e-6  # a candidate is pruned only if bound * KEEP > best: see nearest_chamfer
+
+
+def _to_f64(i: CloudIndex) -> CloudIndex:
+    return i if i.pts.dtype == np.float64 else CloudIndex(i.pts.astype(np.float64), i.nodes.astype(np.float64), i.starts)
+
+
 def nearest_chamfer(
     X: ArrayLike | CloudIndex,
     Y: ArrayLike | CloudIndex,
     *,
+    exclude_self: bool = False,
     threads: int | None = None,
     progress: bool = True,
     desc: str = "nearest",
     resume_dir: str | os.PathLike[str] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+    bound: bool = True,
+    grid: int | None = None,
+    return_stats: bool = False,
+) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, NearestStats]:
     """For every cloud of ``X``: its nearest cloud of ``Y`` by Chamfer distance, exactly,
     without the full matrix.
 
     The same values as ``D = pairwise_chamfer(X, Y, engine="kdtree")``, ``D.min(1)`` and
-    ``D.argmin(1)`` (lowest index on ties), bit for bit. Each row tries the clouds of Y in
-    the order of a cheap proxy (the Chamfer distance between the 32 box centres of the
-    two trees' fifth level) and computes each pair with the best CD so far as a limit: the
-    kernel sums the per-point minima leaf by leaf and stops a pair as soon as its CD is
-    known to exceed the limit (the sum only grows and rounding is monotone); a pair equal
-    to the best is computed in full. Rows are spread over ``threads`` worker threads in
-    chunks of 8; with ``resume_dir`` finished chunks are kept and an interrupted call
-    resumes.
+    ``D.argmin(1)`` (lowest index on ties), bit for bit; with ``exclude_self`` (``X`` and
+    ``Y`` the same set, ``N == M``) the diagonal is left out (leave-one-out, as
+    ``D + diag(inf)``); a query without any candidate gets ``(inf, -1)``.
+
+    Search (``bound=True``): for a query A the lower bound :func:`chamfer_lower_bound`
+    (grid of ``grid`` cells per axis, default 16) is computed for every candidate, the
+    candidates are tried in ascending bound (stable: lower index first), each with the
+    best CD so far as a limit (the kernel stops a pair once its partial sum exceeds it; a
+    pair equal to the best is computed in full), and the search **stops at the first
+    candidate with** ``bound * (1 - 1e-6) > best``: every later one has a bound at least
+    as large and is pruned too. ``bound=False``: the previous search, every candidate
+    computed (with the limit) in the order of a cheap proxy (:func:`nn_kernels.coarse_chamfer`).
+
+    Why no pruned candidate B can be the nearest, or tie it: let ``cd`` be the exact CD
+    of (A, B), ``cd~`` the engine's value, ``lb`` the exact bound and ``lb~`` the computed
+    one. (1) ``lb <= cd`` (:func:`chamfer_lower_bound`; ``ell`` is stored below the exact
+    cell distance). (2) ``lb~ <= lb (1 + 1e-12)``: sums of at most 2 P non-negative float64
+    terms, relative error below ``2 P 2^-53``. (3) ``cd~ >= cd (1 - 3.1e-7)``: every
+    float32 squared distance is within ``5 u = 3e-7`` of the exact one (module
+    docstring), so is each per-point minimum; the float64 means add a few ``2^-53``
+    (float64 clouds: ``5 2^-53``). Hence ``cd~ >= lb~ (1 - 3.1e-7) / (1 + 1e-12) >
+    lb~ (1 - 1e-6) > best``: a pruned candidate's computed CD is *strictly* above the
+    best computed CD, so it is neither the minimum nor a tie (ties, among computed
+    candidates, go to the lowest index). Rows are spread over ``threads`` worker threads
+    in chunks of 8; with ``resume_dir`` finished chunks are kept (keyed by the clouds'
+    content and ``exclude_self``) and an interrupted call resumes.
+
+    Args:
+        X: ``(N, P, 3)`` clouds or their index; Y: ``(M, Q, 3)`` or index.
+        exclude_self: leave-one-out within one set (needs ``N == M``).
+        threads, progress (a bar counting queries), desc, resume_dir: as in
+            :func:`pairwise_chamfer`.
+        bound, grid: see above; the results do not depend on them.
+        return_stats: also return a :class:`NearestStats` (pairs computed / pruned).
 
     Returns:
-        ``(distances (N,) float64, indices (N,) int64)``.
+        ``(distances (N,) float64, indices (N,) int64)`` [, ``NearestStats``].
     """
+    import logging
+    import time
+
     from spodify.io import atomic_save_npy
 
     from . import nn_kernels
 
+    t0 = time.perf_counter()
     ix, iy = cloud_index(X, threads), cloud_index(Y, threads)
     if ix.pts.dtype != iy.pts.dtype:
-        ix, iy = (CloudIndex(i.pts.astype(np.float64), i.nodes.astype(np.float64), i.starts) for i in (ix, iy))
+        ix, iy = _to_f64(ix), _to_f64(iy)
     n, m = len(ix), len(iy)
+    if exclude_self and n != m:
+        raise ValueError(f"exclude_self needs one set (N == M), got {n} and {m}")
     dist = np.zeros(n, dtype=np.float64)
     idx = np.zeros(n, dtype=np.int64)
+    work = np.zeros((n, 3), dtype=np.int64)  # computed, pruned, distances per query
+    stats = NearestStats(queries=n, candidates=n * m - (n if exclude_self else 0))
     parts = None
     if resume_dir is not None:
-        key = hashlib.sha256(f"nn{KD_VERSION}:{ix.digest()}:{iy.digest()}".encode()).hexdigest()[:24]
+        key = hashlib.sha256(f"nn{KD_VERSION}b:{bool(exclude_self)}:{ix.digest()}:{iy.digest()}".encode()).hexdigest()[:24]
         parts = Path(resume_dir) / f"{key}.nearest"
         final = parts / "all.npy"
         if final.exists():
-            both = np.load(final)
-            if both.shape == (2, n):
-                return both[0].copy(), both[1].astype(np.int64)
-    level = min(32, len(ix.starts) - 1, len(iy.starts) - 1)
+            got = np.load(final)
+            if got.shape == (5, n):
+                stats.computed, stats.pruned, stats.distances = (int(v) for v in got[2:].sum(axis=1))
+                stats.resumed, stats.seconds = n, time.perf_counter() - t0
+                out = (got[0].copy(), got[1].astype(np.int64))
+                return (*out, stats) if return_stats else out
     chunk = 8
     todo = []
-    with tqdm(total=n * m, desc=desc, unit="pair", disable=not progress, smoothing=0.05) as bar:
+    with tqdm(total=n, desc=desc, unit="cloud", disable=not progress, smoothing=0.05) as bar:
         for r0 in range(0, n, chunk):
             path = parts / f"{r0:07d}.npy" if parts is not None else None
             if path is not None and path.exists():
                 got = np.load(path)
-                if got.shape == (2, min(chunk, n - r0)):
+                if got.shape == (5, min(chunk, n - r0)):
                     dist[r0 : r0 + chunk], idx[r0 : r0 + chunk] = got[0], got[1].astype(np.int64)
-                    bar.update(got.shape[1] * m)
+                    work[r0 : r0 + chunk] = got[2:].T.astype(np.int64)
+                    stats.resumed += got.shape[1]
+                    bar.update(got.shape[1])
                     continue
             todo.append((r0, path))
+        if todo and bound:
+            gx = cloud_grid(ix, grid, threads)
+            gy = gx if iy is ix else cloud_grid(iy, grid, threads)
+        level = min(32, len(ix.starts) - 1, len(iy.starts) - 1)
 
         def run(item: tuple) -> tuple:
             r0, path = item
             rows = np.arange(r0, min(r0 + chunk, n), dtype=np.int64)
-            proxy = np.empty((len(rows), m))
-            nn_kernels.coarse_chamfer(ix.nodes[rows], iy.nodes, level, proxy)
-            order = np.argsort(proxy, axis=1, kind="stable").astype(np.int64)
+            lb = np.zeros((len(rows), m))
+            if bound:
+                nn_kernels.grid_bounds(gx.cells, gx.counts, gx.ncell, gx.ell, float(gx.n_points), gy.cells, gy.counts,
+                                       gy.ncell, gy.ell, float(gy.n_points), rows, lb)
+                order = np.argsort(lb, axis=1, kind="stable").astype(np.int64)
+            else:
+                proxy = np.empty((len(rows), m))
+                nn_kernels.coarse_chamfer(ix.nodes[rows], iy.nodes, level, proxy)
+                order = np.argsort(proxy, axis=1, kind="stable").astype(np.int64)
+            skip = rows.copy() if exclude_self else np.full(len(rows), -1, dtype=np.int64)
             d, i = np.empty(len(rows)), np.empty(len(rows), dtype=np.int64)
-            nn_kernels.nearest_pairs(ix.pts, ix.nodes, ix.starts, iy.pts, iy.nodes, iy.starts, rows, order, d, i)
+            st = np.zeros((len(rows), 3), dtype=np.int64)
+            nn_kernels.nearest_bounded(ix.pts, ix.nodes, ix.starts, iy.pts, iy.nodes, iy.starts, rows, order, lb, skip,
+                                       KEEP, d, i, st)
+            d[i < 0] = np.inf  # no candidate (a one-cloud set without itself)
             if path is not None:
-                atomic_save_npy(path, np.stack([d, i.astype(np.float64)]))
-            return r0, d, i
+                atomic_save_npy(path, np.concatenate([np.stack([d, i.astype(np.float64)]), st.T.astype(np.float64)]))
+            return r0, d, i, st
 
         workers = max(1, min(int(threads or default_threads()), len(todo) or 1))
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            for r0, d, i in pool.map(run, todo):
+            for r0, d, i, st in pool.map(run, todo):
                 dist[r0 : r0 + len(d)], idx[r0 : r0 + len(d)] = d, i
-                bar.update(len(d) * m)
+                work[r0 : r0 + len(d)] = st
+                bar.update(len(d))
     if parts is not None:
-        atomic_save_npy(parts / "all.npy", np.stack([dist, idx.astype(np.float64)]))
-    return dist, idx
+        atomic_save_npy(parts / "all.npy", np.concatenate([np.stack([dist, idx.astype(np.float64)]),
+                                                           work.T.astype(np.float64)]))
+    stats.computed, stats.pruned, stats.distances = (int(v) for v in work.sum(axis=0))
+    stats.seconds = time.perf_counter() - t0
+    logging.getLogger(__name__).info("%s: %d queries x %d: %d pairs computed, %d pruned (%.1f %%), %.1f s", desc, n, m,
+                                     stats.computed, stats.pruned, 100 * stats.pruned_share, stats.seconds)
+    return (dist, idx, stats) if return_stats else (dist, idx)
 
 
 def pairwise_chamfer(

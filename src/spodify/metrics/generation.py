@@ -24,8 +24,12 @@ Notation: ``N`` samples ``S``, ``M`` references ``R``, ``P`` points per cloud,
   means the sets are separable. Ties: PointFlow's ``torch.topk`` tie-breaking is
   unspecified (measured: CPU ``topk`` returns different tied indices for different
   sizes); we take the lowest joint index, i.e. a reference wins a tie against a
-  sample. Only the N×M block and the two symmetric blocks (upper triangles) are
-  computed; the N×M block is shared with MMD/COV.
+  sample. The matrix path (``generation_metrics(method="matrix")``, the torch
+  engine's) computes only the N×M block and the two symmetric blocks (upper
+  triangles); the N×M block is shared with MMD/COV. The default on the CPU kdtree
+  engine (``method="nn"``) needs only the minima: four exact nearest-neighbour searches
+  with a lower bound that prunes most pairs (:func:`_nn_metrics`), the same values and
+  the same tie rules.
 * **JSD** [``jsd_between_point_cloud_sets`` → ``entropy_of_occupancy_grid(...)[1]``
   → ``jensen_shannon_divergence``]: a ``28³`` grid of cell centres
   ``i / 27 - 0.5`` (``unit_cube_grid_point_cloud``) restricted to ``|c| <= 0.5``
@@ -55,7 +59,7 @@ from scipy.stats import entropy
 
 from spodify.device import resolve_device
 
-from .chamfer import ArrayLike, CloudIndex, _as_clouds, cloud_index, nearest_chamfer, pairwise_chamfer, pairwise_emd
+from .chamfer import ArrayLike, CloudIndex, _as_clouds, _to_f64, cloud_index, nearest_chamfer, pairwise_chamfer, pairwise_emd
 
 __all__ = [
     "mmd_cov",
@@ -214,6 +218,8 @@ def generation_metrics(
     engine: Literal["auto", "kdtree", "torch"] = "auto",
     threads: int | None = None,
     resume_dir: str | os.PathLike[str] | None = None,
+    method: Literal["auto", "nn", "matrix"] = "auto",
+    return_stats: bool = False,
 ) -> dict[str, Any]:
     """The paper's generation metrics between generated and reference clouds.
 
@@ -230,7 +236,21 @@ def generation_metrics(
             assignment) or ``"sinkhorn"`` (biased); see :func:`pairwise_emd`. The
             auction runs on ``threads`` worker threads.
         jsd_resolution: JSD grid resolution.
-        return_matrices: add ``"d_sr"``, ``"d_ss"``, ``"d_rr"`` (and ``*_emd``) arrays.
+        return_matrices: add ``"d_sr"``, ``"d_ss"``, ``"d_rr"`` (and ``*_emd``) arrays
+            (implies ``method="matrix"`` unless ``method="nn"`` is asked for, an error).
+        method: how the Chamfer MMD / COV / 1-NNA are found. ``"nn"``: four exact
+            nearest-neighbour searches (:func:`nearest_chamfer`, kdtree engine): R -> S
+            (MMD; a reference's 1-NNA), S -> R (COV; a sample's 1-NNA), S -> S and
+            R -> R leave-one-out; most pairs are pruned by the grid lower bound, and
+            R -> R, which does not depend on the samples, is kept in ``resume_dir`` by
+            content, so generators scored against the same references compute it once.
+            ``"matrix"``: the three matrices S x R, S x S, R x R. ``"auto"``: ``"nn"`` on
+            the kdtree engine, ``"matrix"`` on the torch engine or with
+            ``return_matrices``. Both give the same values (the same CDs bit for bit, the
+            same tie rules: see :func:`_nn_metrics`).
+        return_stats: with ``method="nn"``, add ``"cd_search"``: per search
+            (``"s->r"``, ``"r->s"``, ``"s->s"``, ``"r->r"``) the dict of its
+            :class:`NearestStats` (pairs computed, pruned, ...).
 
     Returns:
         dict with ``mmd_cd`` (× 10³), ``mmd_cd_raw``, ``cov_cd`` (%), ``nna_cd`` (%),
@@ -244,11 +264,25 @@ def generation_metrics(
         raise ValueError(f"samples have {s.shape[1]} points per cloud, references {r.shape[1]}")
     kw = dict(batch_size=batch_size, device=device, progress=progress, dtype=dtype, engine=engine,
               threads=threads, resume_dir=resume_dir)
+    if method not in ("auto", "nn", "matrix"):
+        raise ValueError(f"unknown method {method!r}; choose auto, nn or matrix")
+    torch_engine = engine == "torch" or (engine == "auto" and resolve_device(device).type == "cuda")
+    if method == "nn" and (torch_engine or return_matrices):
+        raise ValueError("method='nn' needs the kdtree engine and computes no matrices (return_matrices)")
+    if method == "auto":
+        method = "matrix" if torch_engine or return_matrices else "nn"
     cs, cr = _chamfer_inputs(s, r, engine, device, threads)
-    d_sr = pairwise_chamfer(cs, cr, desc="CD samples x refs", **kw)
-    d_ss = pairwise_chamfer(cs, desc="CD samples x samples", **kw)
-    d_rr = pairwise_chamfer(cr, desc="CD refs x refs", **kw)
-    out: dict[str, Any] = metrics_from_distances(d_ss, d_sr, d_rr, "cd", 1e3)
+    if method == "nn":
+        if dtype == torch.float64:  # float64 distances, as pairwise_chamfer(dtype=float64) computes them
+            cs, cr = _to_f64(cs), _to_f64(cr)
+        out, search = _nn_metrics(cs, cr, threads=threads, progress=progress, resume_dir=resume_dir)
+        if return_stats:
+            out["cd_search"] = search
+    else:
+        d_sr = pairwise_chamfer(cs, cr, desc="CD samples x refs", **kw)
+        d_ss = pairwise_chamfer(cs, desc="CD samples x samples", **kw)
+        d_rr = pairwise_chamfer(cr, desc="CD refs x refs", **kw)
+        out = metrics_from_distances(d_ss, d_sr, d_rr, "cd", 1e3)
     out["jsd"] = jsd_between_point_cloud_sets(s, r, jsd_resolution)
     out.update({"N": int(s.shape[0]), "M": int(r.shape[0]), "P": int(s.shape[1])})
     if return_matrices:
@@ -265,6 +299,53 @@ def generation_metrics(
         if return_matrices:
             out.update({"d_sr_emd": e_sr, "d_ss_emd": e_ss, "d_rr_emd": e_rr})
     return out
+
+
+def _nn_metrics(cs: CloudIndex, cr: CloudIndex, *, threads: int | None, progress: bool,
+                resume_dir: str | os.PathLike[str] | None) -> tuple[dict[str, float], dict[str, dict]]:
+    """MMD / COV / 1-NNA (Chamfer) from nearest-neighbour searches, equal to
+    :func:`metrics_from_distances` on the three matrices.
+
+    With ``rs[j] = min_i D_sr[i, j]``, ``sr[i], nr[i] = min / argmin_j D_sr[i, j]`` (lowest j
+    on ties), ``ss[i] = min_{k != i} D_ss[i, k]``, ``rr[j] = min_{k != j} D_rr[j, k]``
+    (``inf`` with no other cloud): MMD = mean(rs); COV = |unique(nr)| / M (the matrix
+    path's ``argmin(axis=1)``); 1-NNA: a reference's column of the joint matrix
+    (references first) has its references' minimum ``rr[j]`` at joint indices below all
+    samples, so its argmin (lowest joint index on ties) is a reference, i.e. correct, iff
+    ``rr[j] <= rs[j]``; a sample's column has references first too, so it is correct
+    (a sample) iff ``ss[i] < sr[i]``. Only the minima enter, and the searches return the
+    matrices' minima bit for bit (``CD(A, B)`` and ``CD(B, A)`` are the same float: the two
+    directions' means are added in either order).
+
+    Returns:
+        ``(metrics keyed as metrics_from_distances(..., "cd", 1e3), stats per search)``.
+    """
+    kw = dict(threads=threads, progress=progress, return_stats=True)
+    rs, _, st_rs = nearest_chamfer(cr, cs, desc="CD refs -> samples (nearest)", resume_dir=resume_dir, **kw)
+    sr, nr, st_sr = nearest_chamfer(cs, cr, desc="CD samples -> refs (nearest)", resume_dir=resume_dir, **kw)
+    ss, _, st_ss = nearest_chamfer(cs, cs, exclude_self=True, desc="CD samples -> samples (nearest)",
+                                   resume_dir=resume_dir, **kw)
+    # the references' own search, kept by content in resume_dir: computed once per reference set
+    rr, _, st_rr = nearest_chamfer(cr, cr, exclude_self=True, desc="CD refs -> refs (nearest)", resume_dir=resume_dir,
+                                   **kw)
+    n, m = len(cs), len(cr)
+    if n + m < 2:
+        raise ValueError("1-NNA needs at least two clouds")
+    mmd = float(rs.mean())
+    cov = len(np.unique(nr)) / m
+    ok_ref = rr <= rs
+    ok_sample = ss < sr
+    acc = 100.0 * float((ok_ref.sum() + ok_sample.sum()) / (n + m))
+    out = {
+        "mmd_cd": mmd * 1e3,
+        "mmd_cd_raw": mmd,
+        "cov_cd": 100.0 * cov,
+        "nna_cd": acc,
+        "nna_cd_acc_ref": 100.0 * float(ok_ref.mean()),
+        "nna_cd_acc_sample": 100.0 * float(ok_sample.mean()) if n else float("nan"),
+    }
+    search = {"r->s": st_rs.as_dict(), "s->r": st_sr.as_dict(), "s->s": st_ss.as_dict(), "r->r": st_rr.as_dict()}
+    return out, search
 
 
 def _chamfer_inputs(a: torch.Tensor, b: torch.Tensor, engine: str, device, threads: int | None = None) -> tuple:

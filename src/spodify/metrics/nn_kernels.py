@@ -436,42 +436,10 @@ def chamfer_pairs(apts, anode, asrt, bpts, bnode, bsrt, ii, jj, out) -> int:
 
 
 @nb.njit(**_JIT)
-def nearest_pairs(apts, anode, asrt, bpts, bnode, bsrt, rows, order, out_d, out_i) -> int:
-    """For every ``a`` in ``rows``: the cloud ``b`` of B with the smallest CD to ``A[a]``
-    and that CD (``out_d[k]``, ``out_i[k]`` for ``a = rows[k]``); ties go to the lowest
-    index of B. ``order (len(rows), M)``: every index of B once per row, the likely
-    nearest first; each pair is computed with the best CD so far as its limit, so most
-    pairs stop after a part of their first direction. Exact: a stopped pair's CD exceeds
-    the best, a pair equal to it is computed in full. Returns the distances computed."""
-    _wide_vectors()
-    LA = asrt.shape[0] - 1
-    LB = bsrt.shape[0] - 1
-    ba = np.empty(LA * S, apts.dtype)
-    bb = np.empty(LB * S, bpts.dtype)
-    gap = np.empty(max(LA, LB), apts.dtype)
-    cand = np.empty(max(LA, LB), np.int64)
-    evals = 0
-    for k in range(rows.shape[0]):
-        a = rows[k]
-        best = NO_LIMIT
-        bi = -1
-        for q in range(order.shape[1]):
-            b = order[k, q]
-            cd, e, stop = _pair_bounded(apts[a], anode[a], asrt, bpts[b], bnode[b], bsrt, ba, bb, gap, cand, best)
-            evals += e
-            if not stop and (cd < best or (cd == best and b < bi)):
-                best = cd
-                bi = b
-        out_d[k] = best
-        out_i[k] = bi
-    return evals
-
-
-@nb.njit(**_JIT)
 def coarse_chamfer(anode, bnode, level, out) -> None:
     """``out[a, b]``: the (squared, both ways, summed) Chamfer distance between the box
     centres of the ``level`` nodes ``[level, 2 level)`` of A's and of B's trees: a cheap
-    proxy that orders the candidates of :func:`nearest_pairs` (not a bound)."""
+    proxy that orders the candidates of :func:`nearest_bounded` when no bound is used (not a bound)."""
     _wide_vectors()
     m = level
     ca = np.empty((anode.shape[0], 3, m))
@@ -504,3 +472,185 @@ def coarse_chamfer(anode, bnode, level, out) -> None:
                     cmin[t] = min(cmin[t], d)
                 rmin[s] = r
             out[a, b] = rmin.sum() / m + cmin.sum() / m
+
+
+# --------------------------------------------------------------------------- #
+# grid lower bound of the Chamfer distance (see spodify.metrics.chamfer.CloudGrid)
+# --------------------------------------------------------------------------- #
+GRID = 16  # default cells per axis of the bound's grid (a power of two)
+_FAR = 1e300  # the open side of a border cell: finite (fast math assumes no infinities)
+
+
+@nb.njit(inline="always", **_JIT)
+def _cell_of(x, G) -> int:
+    """Cell (0..G-1) along one axis of a coordinate: ``[-0.5 + i / G, -0.5 + (i + 1) / G)``
+    for interior cells, the border cells extended to the open half-lines. The cell edges
+    are exact in float64 (G a power of two) and the membership is checked by exact
+    comparisons, so the point lies in its cell's (extended) box whatever the rounding of
+    the first guess."""
+    v = np.float64(x)
+    f = min(max((v + 0.5) * G, -1.0), np.float64(G))
+    i = min(max(int(math.floor(f)), 0), G - 1)
+    while i > 0 and v < -0.5 + i / G:
+        i -= 1
+    while i < G - 1 and v >= -0.5 + (i + 1) / G:
+        i += 1
+    return i
+
+
+@nb.njit(inline="always", **_JIT)
+def _edge_lo(i, G) -> float:
+    return -_FAR if i == 0 else -0.5 + i / G
+
+
+@nb.njit(inline="always", **_JIT)
+def _edge_hi(i, G) -> float:
+    return _FAR if i == G - 1 else -0.5 + (i + 1) / G
+
+
+@nb.njit(inline="always", **_JIT)
+def _box_gap(node, q, xlo, ylo, zlo, xhi, yhi, zhi) -> float:
+    """Squared gap (float64) between node box q and the box ``[xlo, xhi] x ...``; every
+    computed point gap of a point in the node box is ``>=`` it (monotone rounding)."""
+    tx = max(max(xlo - np.float64(node[3, q]), np.float64(node[0, q]) - xhi), 0.0)
+    ty = max(max(ylo - np.float64(node[4, q]), np.float64(node[1, q]) - yhi), 0.0)
+    tz = max(max(zlo - np.float64(node[5, q]), np.float64(node[2, q]) - zhi), 0.0)
+    return tx * tx + ty * ty + tz * tz
+
+
+@nb.njit(**_JIT)
+def grid_sketch(pts, nodes, starts, G, cells, counts, ncell, ell) -> None:
+    """The bound's data of clouds ``pts (N, 3, L S)``, ``nodes (N, 6, 2L)`` (an index):
+
+    * ``cells (N, C)`` int32 (``C >= min(P, G^3)``): the occupied cells of each cloud
+      (cell id ``(i G + j) G + k``), ascending, ``ncell (N,)`` int64 of them;
+    * ``counts (N, C)`` float64: the cloud's points in each of those cells;
+    * ``ell (N, G^3)`` float32: a lower bound of ``min_{x in box(c), b in cloud} |x - b|^2``
+      for every cell c (border boxes extended outwards; 0 for an occupied cell).
+
+    ``ell`` is found by a nearest-neighbour search from the cell box down the cloud's
+    tree (node boxes prune; leaves' real points, not padding, are measured), in float64;
+    the minimum ``m`` is stored as ``float32(m (1 - 2^-20))``, below the exact value (m's
+    relative error is a few ``2^-53``, the cast's at most ``2^-24``)."""
+    N = pts.shape[0]
+    L = starts.shape[0] - 1
+    G3 = G * G * G
+    occ = np.zeros(G3, np.int64)
+    stack = np.empty(128, np.int64)
+    for n in range(N):
+        p = pts[n]
+        node = nodes[n]
+        occ[:] = 0
+        for leaf in range(L):
+            for t in range(starts[leaf + 1] - starts[leaf]):
+                k = leaf * S + t
+                occ[(_cell_of(p[0, k], G) * G + _cell_of(p[1, k], G)) * G + _cell_of(p[2, k], G)] += 1
+        m = 0
+        for c in range(G3):
+            if occ[c] > 0:
+                cells[n, m] = c
+                counts[n, m] = occ[c]
+                m += 1
+                ell[n, c] = 0.0
+                continue
+            ci = c // (G * G)
+            cj = (c // G) % G
+            ck = c % G
+            xlo, xhi = _edge_lo(ci, G), _edge_hi(ci, G)
+            ylo, yhi = _edge_lo(cj, G), _edge_hi(cj, G)
+            zlo, zhi = _edge_lo(ck, G), _edge_hi(ck, G)
+            best = _FAR
+            stack[0] = 1
+            sp = 1
+            while sp > 0:
+                sp -= 1
+                q = stack[sp]
+                if _box_gap(node, q, xlo, ylo, zlo, xhi, yhi, zhi) >= best:
+                    continue
+                if q >= L:  # a leaf: its real points
+                    leaf = q - L
+                    for t in range(starts[leaf + 1] - starts[leaf]):
+                        k = leaf * S + t
+                        x = np.float64(p[0, k])
+                        y = np.float64(p[1, k])
+                        z = np.float64(p[2, k])
+                        tx = max(max(xlo - x, x - xhi), 0.0)
+                        ty = max(max(ylo - y, y - yhi), 0.0)
+                        tz = max(max(zlo - z, z - zhi), 0.0)
+                        best = min(best, tx * tx + ty * ty + tz * tz)
+                else:  # the nearer child on top of the stack
+                    gl = _box_gap(node, 2 * q, xlo, ylo, zlo, xhi, yhi, zhi)
+                    gr = _box_gap(node, 2 * q + 1, xlo, ylo, zlo, xhi, yhi, zhi)
+                    near, far = (2 * q, 2 * q + 1) if gl <= gr else (2 * q + 1, 2 * q)
+                    stack[sp] = far
+                    stack[sp + 1] = near
+                    sp += 2
+            ell[n, c] = np.float32(min(best * (1.0 - 2.0**-20), 3e38))
+        ncell[n] = m
+
+
+@nb.njit(**_JIT)
+def grid_bounds(acells, acounts, ancell, aell, ap, bcells, bcounts, bncell, bell, bp, rows, out) -> None:
+    """``out[k, j] = sum_c counts_A(c) ell_B(c) / P_A + sum_c counts_B(c) ell_A(c) / P_B``
+    for ``a = rows[k]`` and every cloud j of B (arrays of :func:`grid_sketch`; ``ap``,
+    ``bp``: points per cloud): a lower bound of CD(A[a], B[j]), in float64. Loop order
+    keeps one cloud of B in cache for all rows."""
+    for j in range(bell.shape[0]):
+        for k in range(rows.shape[0]):
+            a = rows[k]
+            s = 0.0
+            for t in range(ancell[a]):
+                s += acounts[a, t] * np.float64(bell[j, acells[a, t]])
+            r = 0.0
+            for t in range(bncell[j]):
+                r += bcounts[j, t] * np.float64(aell[a, bcells[j, t]])
+            out[k, j] = s / ap + r / bp
+
+
+@nb.njit(**_JIT)
+def nearest_bounded(apts, anode, asrt, bpts, bnode, bsrt, rows, order, bound, skip, keep, out_d, out_i, stats) -> int:
+    """The nearest cloud of B for each row of A, with a lower bound: for ``a = rows[k]`` the candidates of B
+    are tried in ``order[k]`` (ascending ``bound[k]``), ``skip[k]`` (an index of B, or
+    -1) is left out, and the search stops at the first candidate with
+    ``bound[k, b] * keep > best`` (``keep = 1 - 1e-6``; see
+    :func:`spodify.metrics.chamfer.nearest_chamfer` for why nothing after it can be the
+    nearest or tie it). Ties go to the lowest index of B. No candidate: ``(NO_LIMIT, -1)``.
+    ``stats[k] = (pairs computed, pairs pruned, distances computed)``. With ``bound``
+    all 0 and ``order`` by :func:`coarse_chamfer` this is the search without the bound
+    (every candidate computed, stopping early above the best). Returns the distances
+    computed."""
+    _wide_vectors()
+    LA = asrt.shape[0] - 1
+    LB = bsrt.shape[0] - 1
+    ba = np.empty(LA * S, apts.dtype)
+    bb = np.empty(LB * S, bpts.dtype)
+    gap = np.empty(max(LA, LB), apts.dtype)
+    cand = np.empty(max(LA, LB), np.int64)
+    evals = 0
+    M = order.shape[1]
+    for k in range(rows.shape[0]):
+        a = rows[k]
+        best = NO_LIMIT
+        bi = -1
+        done = 0
+        seen = 0
+        e0 = evals
+        for q in range(M):
+            b = order[k, q]
+            if b == skip[k]:
+                continue
+            if bound[k, b] * keep > best:
+                break
+            seen += 1
+            cd, e, stop = _pair_bounded(apts[a], anode[a], asrt, bpts[b], bnode[b], bsrt, ba, bb, gap, cand, best)
+            evals += e
+            done += 1
+            if not stop and (cd < best or (cd == best and b < bi)):
+                best = cd
+                bi = b
+        out_d[k] = best
+        out_i[k] = bi
+        stats[k, 0] = done
+        stats[k, 1] = M - (1 if 0 <= skip[k] < M else 0) - seen
+        stats[k, 2] = evals - e0
+    return evals
