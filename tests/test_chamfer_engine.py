@@ -269,7 +269,7 @@ def test_nearest_chamfer_resumes_from_chunks(tmp_path, monkeypatch):
     X = (rng.random((20, 64, 3)) - 0.5).astype(np.float32)  # chunks of 8 rows: 8, 8, 4
     Y = (rng.random((9, 64, 3)) - 0.5).astype(np.float32)
     ref = nearest_chamfer(X, Y, progress=False)
-    real = nn_kernels.nearest_pairs
+    real = nn_kernels.nearest_bounded
     calls = []
 
     def flaky(*a):
@@ -278,15 +278,15 @@ def test_nearest_chamfer_resumes_from_chunks(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(*a)
 
-    monkeypatch.setattr(nn_kernels, "nearest_pairs", flaky)
+    monkeypatch.setattr(nn_kernels, "nearest_bounded", flaky)
     with pytest.raises(KeyboardInterrupt):
         nearest_chamfer(X, Y, threads=1, resume_dir=tmp_path, progress=False)
     saved = len(list(tmp_path.glob("*.nearest/0*.npy")))
     assert 1 <= saved <= 2 and not list(tmp_path.glob("*.nearest/all.npy"))  # the failed chunk is missing
     calls.clear()
-    monkeypatch.setattr(nn_kernels, "nearest_pairs", lambda *a: (calls.append(1), real(*a))[1])
+    monkeypatch.setattr(nn_kernels, "nearest_bounded", lambda *a: (calls.append(1), real(*a))[1])
     d, i = nearest_chamfer(X, Y, threads=2, resume_dir=tmp_path, progress=False)
     assert len(calls) == 3 - saved and np.array_equal(d, ref[0]) and np.array_equal(i, ref[1])
-    monkeypatch.setattr(nn_kernels, "nearest_pairs", lambda *a: 1 / 0)  # finished: read back
+    monkeypatch.setattr(nn_kernels, "nearest_bounded", lambda *a: 1 / 0)  # finished: read back
     d, i = nearest_chamfer(X, Y, resume_dir=tmp_path, progress=False)
     assert np.array_equal(d, ref[0]) and np.array_equal(i, ref[1]) and i.dtype == np.int64
