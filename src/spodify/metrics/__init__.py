@@ -1,7 +1,8 @@
 """Evaluation of generated shapes, following PointFlow's ``metrics/evaluation_metrics.py``.
 
 * :mod:`.chamfer`: Chamfer distance (squared NN distances, both directions summed):
-  an exact nearest-neighbour engine on CPU (:mod:`.nn_kernels`, numba) and batched
+  an exact nearest-neighbour engine on CPU (:mod:`.nn_kernels`, numba), a grid lower
+  bound that lets nearest-neighbour searches skip most pairs, and batched
   brute force in torch for GPUs; exact / auction (numba, :mod:`.emd_kernels`) / Sinkhorn
   EMD.
 * :mod:`.generation`: MMD (× 10³), COV (%), 1-NNA (%), JSD (bits) and shape novelty.
@@ -10,7 +11,18 @@
 * :mod:`.mesh_quality`: connected components, watertightness, floaters.
 """
 
-from .chamfer import CloudIndex, chamfer_distance, cloud_index, nearest_chamfer, pairwise_chamfer, pairwise_emd
+from .chamfer import (
+    CloudGrid,
+    CloudIndex,
+    NearestStats,
+    chamfer_distance,
+    chamfer_lower_bound,
+    cloud_grid,
+    cloud_index,
+    nearest_chamfer,
+    pairwise_chamfer,
+    pairwise_emd,
+)
 from .generation import (
     generation_metrics,
     jsd_between_point_cloud_sets,
@@ -25,8 +37,12 @@ from .mesh_quality import mesh_components, mesh_quality
 from .pointclouds import meshes_to_pointclouds, normalize_unit_cube, normalize_unit_sphere, sample_surface
 
 __all__ = [
+    "CloudGrid",
     "CloudIndex",
+    "NearestStats",
     "chamfer_distance",
+    "chamfer_lower_bound",
+    "cloud_grid",
     "cloud_index",
     "nearest_chamfer",
     "pairwise_chamfer",

@@ -32,9 +32,24 @@ kernel releases the GIL) that take the next tile when they finish one, so a thre
 a shared machine deschedules delays only its own tile (numba's ``prange`` splits the
 work statically, and one descheduled thread would hold up all); with ``resume_dir``
 every finished tile is kept and an interrupted call resumes. :func:`nearest_chamfer`
-finds each cloud's nearest cloud of another set (novelty) without the matrix: pairs are
-computed with the best CD so far as a limit and stop once they exceed it, with the same
-results as the matrix's ``min`` / ``argmin``.
+finds each cloud's nearest cloud of another set (novelty; MMD / COV / 1-NNA in
+:func:`spodify.metrics.generation.generation_metrics`) without the matrix, with the
+same results as the matrix's ``min`` / ``argmin`` bit for bit.
+
+**Grid lower bound** (:func:`chamfer_lower_bound`, :class:`CloudGrid`): the unit cube is
+cut into ``G^3`` cells (G = 16; border cells extend to infinity outwards, so any point of
+any cloud is in exactly one cell box). Per cloud A: ``h_A(c)``, the share of its points in
+cell c, and ``ell_A(c)``, the squared distance from cell c's box to the nearest point of
+A (exact nearest-neighbour search down A's tree, stored rounded *down* as float32). A
+point a in cell c is at least ``sqrt(ell_B(c))`` from every point of B, so
+``mean_a min_b |a - b|^2 >= sum_c h_A(c) ell_B(c)`` and
+``CD(A, B) >= h_A . ell_B + h_B . ell_A``, for any clouds, in or outside the cube. It
+costs one gather per occupied cell of either cloud (a few hundred for a 2048-point
+surface). The search tries candidates in ascending bound and stops at the first whose
+bound, less a 1e-6 relative margin (the engine's CD is within 3.1e-7 of the exact one),
+exceeds the best CD found; the pairs it does compute also stop as soon as their partial
+sums plus the bound of the points still to do exceed the best. Proof and counts:
+:func:`nearest_chamfer`, docs/performance.md.
 
 **torch** (GPU; also runs on CPU): brute force, squared distances by the expansion
 ``|a|^2 + |b|^2 - 2 a.b``, written as one batched matrix product of augmented
@@ -360,6 +375,8 @@ class CloudGrid:
             ``min_{x in box(c)} min_{b in cloud} |x - b|^2`` (squared length units; 0 for
             an occupied cell), below the exact value despite rounding (see
             :func:`spodify.metrics.nn_kernels.grid_sketch`).
+        pcell: ``(N, L S)`` int32, the cell of every point of the cloud's index (slot
+            order of :class:`CloudIndex`), for the bound of a pair's remaining points.
         n_points: points per cloud ``P``.
     """
 
@@ -367,6 +384,7 @@ class CloudGrid:
     counts: np.ndarray
     ncell: np.ndarray
     ell: np.ndarray
+    pcell: np.ndarray
     n_points: int
 
     def __len__(self) -> int:
@@ -379,7 +397,7 @@ class CloudGrid:
     def __getitem__(self, sel: slice | np.ndarray) -> CloudGrid:
         if isinstance(sel, (int, np.integer)):
             raise TypeError("index a CloudGrid with a slice or an index array")
-        return CloudGrid(self.cells[sel], self.counts[sel], self.ncell[sel], self.ell[sel], self.n_points)
+        return CloudGrid(self.cells[sel], self.counts[sel], self.ncell[sel], self.ell[sel], self.pcell[sel], self.n_points)
 
 
 _GRID_CACHE: OrderedDict[tuple[str, int], CloudGrid] = OrderedDict()  # content digest -> grid, a few sets
@@ -413,9 +431,10 @@ def cloud_grid(X: ArrayLike | CloudIndex, G: int | None = None, threads: int | N
     counts = np.zeros((n, c), dtype=np.float64)
     ncell = np.zeros(n, dtype=np.int64)
     ell = np.empty((n, G**3), dtype=np.float32)
+    pcell = np.empty(ix.pts.shape[::2], dtype=np.int32)
     chunks = [slice(s, s + 64) for s in range(0, n, 64)]
     run = lambda sl: nn_kernels.grid_sketch(ix.pts[sl], ix.nodes[sl], ix.starts, G, cells[sl], counts[sl],  # noqa: E731
-                                            ncell[sl], ell[sl])
+                                            ncell[sl], ell[sl], pcell[sl])
     workers = max(1, min(int(threads or default_threads()), len(chunks)))
     if workers == 1:
         for sl in chunks:
@@ -423,7 +442,7 @@ def cloud_grid(X: ArrayLike | CloudIndex, G: int | None = None, threads: int | N
     else:
         with ThreadPoolExecutor(max_workers=workers) as pool:
             list(pool.map(run, chunks))
-    grid = CloudGrid(cells, counts, ncell, ell, p)
+    grid = CloudGrid(cells, counts, ncell, ell, pcell, p)
     if key is not None:
         _GRID_CACHE[key] = grid
         while len(_GRID_CACHE) > _GRID_CACHE_SIZE:
@@ -492,6 +511,7 @@ class NearestStats:
 
 
 KEEP = 1.0 - 1e-6  # a candidate is pruned only if bound * KEEP > best: see nearest_chamfer
+_NO_GRID = (np.zeros((1, 1), np.int32), np.zeros((1, 1), np.float32)) * 2  # placeholders when bound=False
 
 
 def _to_f64(i: CloudIndex) -> CloudIndex:
@@ -525,7 +545,10 @@ def nearest_chamfer(
     best CD so far as a limit (the kernel stops a pair once its partial sum exceeds it; a
     pair equal to the best is computed in full), and the search **stops at the first
     candidate with** ``bound * (1 - 1e-6) > best``: every later one has a bound at least
-    as large and is pruned too. ``bound=False``: the previous search, every candidate
+    as large and is pruned too. A computed pair also stops once its partial sums plus
+    the grid bound of its points still to do (and of the other direction, while the first
+    runs) exceed the best, with the same margin (:func:`nn_kernels._make_direction`).
+    ``bound=False``: the previous search, every candidate
     computed (with the limit) in the order of a cheap proxy (:func:`nn_kernels.coarse_chamfer`).
 
     Why no pruned candidate B can be the nearest, or tie it: let ``cd`` be the exact CD
@@ -617,8 +640,9 @@ def nearest_chamfer(
             skip = rows.copy() if exclude_self else np.full(len(rows), -1, dtype=np.int64)
             d, i = np.empty(len(rows)), np.empty(len(rows), dtype=np.int64)
             st = np.zeros((len(rows), 3), dtype=np.int64)
+            ref = (gx.pcell, gx.ell, gy.pcell, gy.ell) if bound else _NO_GRID
             nn_kernels.nearest_bounded(ix.pts, ix.nodes, ix.starts, iy.pts, iy.nodes, iy.starts, rows, order, lb, skip,
-                                       KEEP, d, i, st)
+                                       KEEP, d, i, st, bound, *ref)
             d[i < 0] = np.inf  # no candidate (a one-cloud set without itself)
             if path is not None:
                 atomic_save_npy(path, np.concatenate([np.stack([d, i.astype(np.float64)]), st.T.astype(np.float64)]))

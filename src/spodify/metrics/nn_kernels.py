@@ -290,14 +290,21 @@ def _make_direction(bounded: bool):
     compile-time switch, so the matrix kernel carries no per-leaf test."""
 
     @nb.njit(inline="always", **_JIT)
-    def _direction(ap, anode, asrt, bp, bnode, LB, ba, gap, cand, base, limit) -> tuple:
+    def _direction(ap, anode, asrt, bp, bnode, LB, ba, gap, cand, base, limit, rest, other) -> tuple:
         """``ba[k] = min_b |a_k - b|^2`` for every slot k of A (steps 1-4 of the module
         docstring); ``gap (LB,)``, ``cand (>= ceil(LB / 64),)`` int64 scratch.
 
         The real points' minima are summed (float64) leaf by leaf, in slot order; bounded,
-        after each leaf, if ``base + sum / P > limit`` the direction stops (the rest of ``ba`` is then
+        after each leaf i, if ``base + sum / P > limit`` the direction stops (the rest of ``ba`` is then
         undefined). The sum only grows and rounding is monotone, so a stopped pair's CD
-        (``base`` plus the full mean, the same expression) is ``> limit`` too. Returns
+        (``base`` plus the full mean, the same expression) is ``> limit`` too. It also
+        stops if ``(base + (sum + rest[i + 1]) / P + other) * KEEP_K > limit``, where
+        ``rest (LA + 1,)`` float64 holds lower bounds of the exact sums of the minima of
+        leaves ``i..LA-1`` (0 at ``LA``) and ``other`` one of the other direction's
+        exact mean (0 when it is done): the computed minima are within 3.1e-7 relative of
+        the exact ones and the float64 sums within ``P 2^-53``, so the pair's computed CD
+        is ``>= (1 - 3.2e-7)`` times that expression ``> limit`` (``KEEP_K = 1 - 1e-6``).
+        Zeros make the test no stronger than the first. Returns
         ``(distances computed, sum, stopped)``."""
         LA = asrt.shape[0] - 1
         P = asrt[LA]
@@ -356,7 +363,7 @@ def _make_direction(bounded: bool):
             if bounded:
                 for t in range(asrt[i + 1] - asrt[i]):  # the real points of the leaf, not its padding
                     total += np.float64(ba[i * S + t])
-                if base + total / P > limit:
+                if base + total / P > limit or (base + (total + rest[i + 1]) / P + other) * KEEP_K > limit:
                     return evals, total, True
         if not bounded:  # the same sum, in the same order
             for i in range(LA):
@@ -372,20 +379,24 @@ _direction_bounded = _make_direction(True)
 
 
 NO_LIMIT = np.finfo(np.float64).max  # a finite "no limit": the kernels compare with it
+KEEP_K = 1.0 - 1e-6  # margin of every test that uses a lower bound (see _make_direction)
 
 
 def _make_pair(direction):
     @nb.njit(inline="always", **_JIT)
-    def _pair(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit) -> tuple:
+    def _pair(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit, ra, rb) -> tuple:
         """``(CD, distances computed, stopped)``: ``stopped`` (CD undefined) as soon as the
         CD is known to exceed ``limit`` (bounded kernel only; see :func:`_make_direction`).
         A flag, not an infinite CD: the kernels' fast-math flags let LLVM assume that no
-        float operation meets an infinity."""
-        evals, ta, stop = direction(ap, anode, asrt, bp, bnode, bsrt.shape[0] - 1, ba, gap, cand, 0.0, limit)
+        float operation meets an infinity. ``ra (LA + 1,)``, ``rb (LB + 1,)``: the lower
+        bounds of the remaining sums of each direction (see :func:`_make_direction`;
+        zeros: none)."""
+        evals, ta, stop = direction(ap, anode, asrt, bp, bnode, bsrt.shape[0] - 1, ba, gap, cand, 0.0, limit, ra,
+                                    rb[0] / bsrt[bsrt.shape[0] - 1])
         if stop:
             return 0.0, evals, True
         mean_a = ta / asrt[asrt.shape[0] - 1]
-        e, tb, stop = direction(bp, bnode, bsrt, ap, anode, asrt.shape[0] - 1, bb, gap, cand, mean_a, limit)
+        e, tb, stop = direction(bp, bnode, bsrt, ap, anode, asrt.shape[0] - 1, bb, gap, cand, mean_a, limit, rb, 0.0)
         return mean_a + tb / bsrt[bsrt.shape[0] - 1], evals + e, stop
 
     return _pair
@@ -407,10 +418,12 @@ def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit=NO_L
     be above it (``ba`` / ``bb`` then incomplete).
     """
     _wide_vectors()
+    ra = np.zeros(asrt.shape[0])
+    rb = np.zeros(bsrt.shape[0])
     if limit == NO_LIMIT:
-        cd, evals, stop = _pair(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit)
+        cd, evals, stop = _pair(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit, ra, rb)
     else:
-        cd, evals, stop = _pair_bounded(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit)
+        cd, evals, stop = _pair_bounded(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit, ra, rb)
     return (math.inf if stop else cd), evals
 
 
@@ -425,11 +438,13 @@ def chamfer_pairs(apts, anode, asrt, bpts, bnode, bsrt, ii, jj, out) -> int:
     bb = np.empty(LB * S, bpts.dtype)
     gap = np.empty(max(LA, LB), apts.dtype)
     cand = np.empty(max(LA, LB), np.int64)
+    ra = np.zeros(LA + 1)
+    rb = np.zeros(LB + 1)
     evals = 0
     for k in range(ii.shape[0]):
         i = ii[k]
         j = jj[k]
-        cd, e, _ = _pair(apts[i], anode[i], asrt, bpts[j], bnode[j], bsrt, ba, bb, gap, cand, NO_LIMIT)
+        cd, e, _ = _pair(apts[i], anode[i], asrt, bpts[j], bnode[j], bsrt, ba, bb, gap, cand, NO_LIMIT, ra, rb)
         out[k] = cd
         evals += e
     return evals
@@ -519,14 +534,15 @@ def _box_gap(node, q, xlo, ylo, zlo, xhi, yhi, zhi) -> float:
 
 
 @nb.njit(**_JIT)
-def grid_sketch(pts, nodes, starts, G, cells, counts, ncell, ell) -> None:
+def grid_sketch(pts, nodes, starts, G, cells, counts, ncell, ell, pcell) -> None:
     """The bound's data of clouds ``pts (N, 3, L S)``, ``nodes (N, 6, 2L)`` (an index):
 
     * ``cells (N, C)`` int32 (``C >= min(P, G^3)``): the occupied cells of each cloud
       (cell id ``(i G + j) G + k``), ascending, ``ncell (N,)`` int64 of them;
     * ``counts (N, C)`` float64: the cloud's points in each of those cells;
     * ``ell (N, G^3)`` float32: a lower bound of ``min_{x in box(c), b in cloud} |x - b|^2``
-      for every cell c (border boxes extended outwards; 0 for an occupied cell).
+      for every cell c (border boxes extended outwards; 0 for an occupied cell);
+    * ``pcell (N, L S)`` int32: the cell of every slot's point.
 
     ``ell`` is found by a nearest-neighbour search from the cell box down the cloud's
     tree (node boxes prune; leaves' real points, not padding, are measured), in float64;
@@ -544,7 +560,11 @@ def grid_sketch(pts, nodes, starts, G, cells, counts, ncell, ell) -> None:
         for leaf in range(L):
             for t in range(starts[leaf + 1] - starts[leaf]):
                 k = leaf * S + t
-                occ[(_cell_of(p[0, k], G) * G + _cell_of(p[1, k], G)) * G + _cell_of(p[2, k], G)] += 1
+                cc = (_cell_of(p[0, k], G) * G + _cell_of(p[1, k], G)) * G + _cell_of(p[2, k], G)
+                occ[cc] += 1
+                pcell[n, k] = cc
+            for t in range(starts[leaf + 1] - starts[leaf], S):  # padding: the leaf's first point
+                pcell[n, leaf * S + t] = pcell[n, leaf * S]
         m = 0
         for c in range(G3):
             if occ[c] > 0:
@@ -608,14 +628,31 @@ def grid_bounds(acells, acounts, ancell, aell, ap, bcells, bcounts, bncell, bell
 
 
 @nb.njit(**_JIT)
-def nearest_bounded(apts, anode, asrt, bpts, bnode, bsrt, rows, order, bound, skip, keep, out_d, out_i, stats) -> int:
+def _rest(pcell, ell, srt, out) -> None:
+    """``out[i]``: the sum over the real points of leaves ``i..L-1`` of ``ell`` at their
+    cells (float64; ``out[L] = 0``): lower bounds of the remaining sums of one direction."""
+    L = srt.shape[0] - 1
+    acc = 0.0
+    out[L] = 0.0
+    for i in range(L - 1, -1, -1):
+        for t in range(srt[i + 1] - srt[i]):
+            acc += np.float64(ell[pcell[i * S + t]])
+        out[i] = acc
+
+
+@nb.njit(**_JIT)
+def nearest_bounded(apts, anode, asrt, bpts, bnode, bsrt, rows, order, bound, skip, keep, out_d, out_i, stats,
+                    refine, apcell, aell, bpcell, bell) -> int:
     """The nearest cloud of B for each row of A, with a lower bound: for ``a = rows[k]`` the candidates of B
     are tried in ``order[k]`` (ascending ``bound[k]``), ``skip[k]`` (an index of B, or
     -1) is left out, and the search stops at the first candidate with
     ``bound[k, b] * keep > best`` (``keep = 1 - 1e-6``; see
     :func:`spodify.metrics.chamfer.nearest_chamfer` for why nothing after it can be the
     nearest or tie it). Ties go to the lowest index of B. No candidate: ``(NO_LIMIT, -1)``.
-    ``stats[k] = (pairs computed, pairs pruned, distances computed)``. With ``bound``
+    ``stats[k] = (pairs computed, pairs pruned, distances computed)``. With ``refine``
+    each computed pair also stops as soon as its partial sums plus the grid bound of the
+    points still to do exceed the best (see :func:`_make_direction`): ``apcell``, ``aell``
+    / ``bpcell``, ``bell`` are :func:`grid_sketch`'s ``pcell`` and ``ell`` of A and B. With ``bound``
     all 0 and ``order`` by :func:`coarse_chamfer` this is the search without the bound
     (every candidate computed, stopping early above the best). Returns the distances
     computed."""
@@ -626,6 +663,8 @@ def nearest_bounded(apts, anode, asrt, bpts, bnode, bsrt, rows, order, bound, sk
     bb = np.empty(LB * S, bpts.dtype)
     gap = np.empty(max(LA, LB), apts.dtype)
     cand = np.empty(max(LA, LB), np.int64)
+    ra = np.zeros(LA + 1)
+    rb = np.zeros(LB + 1)
     evals = 0
     M = order.shape[1]
     for k in range(rows.shape[0]):
@@ -642,7 +681,10 @@ def nearest_bounded(apts, anode, asrt, bpts, bnode, bsrt, rows, order, bound, sk
             if bound[k, b] * keep > best:
                 break
             seen += 1
-            cd, e, stop = _pair_bounded(apts[a], anode[a], asrt, bpts[b], bnode[b], bsrt, ba, bb, gap, cand, best)
+            if refine and best != NO_LIMIT:
+                _rest(apcell[a], bell[b], asrt, ra)
+                _rest(bpcell[b], aell[a], bsrt, rb)
+            cd, e, stop = _pair_bounded(apts[a], anode[a], asrt, bpts[b], bnode[b], bsrt, ba, bb, gap, cand, best, ra, rb)
             evals += e
             done += 1
             if not stop and (cd < best or (cd == best and b < bi)):
