@@ -36,6 +36,19 @@ proportions and rotations, unit-cube normalised), ``points`` each.
    grows, so the scaling from a small run overestimates it).
    ``--protocol-only`` skips 1-4. (evaluate.py also runs novelty for the held-out
    references, another ``samples x train`` pairs, not counted here.)
+
+``--default-protocol`` (nothing else runs): the project's default evaluation on procedural
+chairs (:func:`chair_sets`, cached as an .npz under ``--cache``): for each of three
+generators (``model``: held-out chairs, jittered; ``oracle``: training chairs resampled;
+``gaussian``: random blobs) ``generation_metrics`` by its four bounded nearest-neighbour
+searches against ``--protocol-samples`` references (R -> R computed once, then read back
+from a resume folder), and novelty of the three sample sets and the references against all
+``--train`` training chairs. Table: per part the pairs, pairs computed / pruned, distances,
+wall and CPU s; ``--target-samples 1000`` adds CPU s extrapolated to that set size (label
+in the output). The previous engine (full matrices; novelty without the bound) runs on
+``--old-subsample`` clouds in the same run, extrapolated and labelled so::
+
+    python benchmarks/metrics.py --default-protocol --protocol-samples 1000 --train 8000
 """
 
 from __future__ import annotations
@@ -136,7 +149,17 @@ def main() -> None:
     ap.add_argument("--protocol-threads", type=int, nargs="+", default=None,
                     help="thread counts of the protocol run, one run each (default: the process's CPUs)")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--default-protocol", action="store_true",
+                    help="only the default protocol on procedural chairs: --protocol-samples per set, --train shapes")
+    ap.add_argument("--protocol-samples", type=int, default=1000, help="--default-protocol: samples = references")
+    ap.add_argument("--old-subsample", type=int, default=16,
+                    help="--default-protocol: the previous engine on this many clouds, extrapolated (0: skip)")
+    ap.add_argument("--cache", default=".cache/benchmarks", help="--default-protocol: where the chair clouds are kept")
+    ap.add_argument("--target-samples", type=int, default=0,
+                    help="--default-protocol: also scale CPU times to this many samples (0: protocol-samples)")
     args = ap.parse_args()
+    if args.default_protocol:
+        return default_protocol(args)
     if args.no_protocol and args.protocol_only:
         ap.error("--no-protocol and --protocol-only exclude each other")
     from scipy.spatial import cKDTree
@@ -249,6 +272,145 @@ def main() -> None:
           "included. Novelty's cost per pair depends on the training set's size: scale from --train 1000. CPU min / "
           "threads is the wall time on that many uncontended cores at perfect scaling; CPU/wall well below the thread "
           "count means the process was waiting for a core)")
+
+
+# --------------------------------------------------------------------------- #
+# --default-protocol: the project's default evaluation at realistic scale
+# --------------------------------------------------------------------------- #
+def _chair(item: tuple[int, int, int]) -> np.ndarray:
+    from spodify.data.procedural import generate_shape
+    from spodify.metrics import sample_surface
+
+    index, seed, points = item
+    return sample_surface(generate_shape("chairs", index), points, seed=seed)
+
+
+def chair_sets(n: int, train: int, points: int, cache: str, progress: bool) -> dict[str, np.ndarray]:
+    """The default protocol's clouds, from procedural chairs (unit-cube frame), cached in
+    ``cache`` (an .npz per size) for reruns:
+
+    * ``train``: chairs ``0 .. train-1``; ``refs``: chairs ``train .. train+n-1`` (held out);
+    * ``model``: chairs ``train+n .. train+2n-1`` (a held-out batch), each point jittered by
+      N(0, 0.005^2): a generator close to the data but copying nothing;
+    * ``oracle``: training chairs ``0 .. n-1`` sampled again (other surface points) and
+      jittered by N(0, 0.002^2): near-copies of training shapes;
+    * ``gaussian``: smooth random blobs, N(0, Sigma) points with a random rotation and axis
+      scales in [0.08, 0.25]: far from every shape, partly outside the cube.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+    from pathlib import Path
+
+    from tqdm.auto import tqdm
+
+    path = Path(cache) / f"chairs-n{n}-t{train}-p{points}.npz"
+    if path.exists():
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    items = ([(i, i, points) for i in range(train + 2 * n)]
+             + [(i, 10**6 + i, points) for i in range(n)])  # the oracle's resampled training chairs
+    with ProcessPoolExecutor(max_workers=default_threads()) as pool:
+        clouds = np.stack(list(tqdm(pool.map(_chair, items, chunksize=16), total=len(items), disable=not progress,
+                                    desc="chairs")))
+    rng = np.random.default_rng(0)
+    out = {"train": clouds[:train], "refs": clouds[train : train + n]}
+    out["model"] = (clouds[train + n : train + 2 * n] + rng.normal(0, 0.005, (n, points, 3))).astype(np.float32)
+    out["oracle"] = (clouds[train + 2 * n :] + rng.normal(0, 0.002, (n, points, 3))).astype(np.float32)
+    blobs = np.empty((n, points, 3), np.float32)
+    for k in range(n):
+        rot = trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3]
+        blobs[k] = (rng.normal(0, 1, (points, 3)) * rng.uniform(0.08, 0.25, 3)) @ rot.T
+    out["gaussian"] = blobs
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **out)
+    return out
+
+
+def default_protocol(args: argparse.Namespace) -> None:
+    """Three generators x (1-NNA, MMD, COV by the four bounded searches) + novelty of the
+    three sample sets and the references against all training shapes; the previous
+    engine (full matrices, novelty without the bound) on a subsample, extrapolated."""
+    import tempfile
+
+    from spodify.metrics.chamfer import cloud_grid, nearest_chamfer
+
+    n, t_n, threads = args.protocol_samples, args.train, default_threads()
+    target = args.target_samples or n  # the "x" column: times scaled to target samples (= references)
+    (sets, dt, _) = timed(lambda: chair_sets(max(n, target), t_n, args.points, args.cache, not args.no_progress))
+    sets = {k: v if k == "train" else v[:n] for k, v in sets.items()}  # a subsample of the target-size sets
+    print(f"{n} samples x 3 generators, {n} references, {t_n} training chairs, {args.points} points "
+          f"(clouds ready in {dt:.1f} s, cache {args.cache}); threads {threads}, load {load()}", flush=True)
+    cloud_index(sets["refs"][:2])
+    nearest_chamfer(sets["refs"][:3], sets["refs"][:3], exclude_self=True, progress=False)  # compile / load
+    pr = not args.no_progress
+    rows = []
+    (idx, w, c) = timed(lambda: {k: cloud_index(v, threads) for k, v in sets.items()})
+    (_, w2, c2) = timed(lambda: [cloud_grid(v, threads=threads) for v in idx.values()])
+    rows.append(("indexes + grids, all sets", "", "", "", "", w + w2, c + c2, (2 * target + t_n) / (2 * n + t_n)))
+    resume = tempfile.mkdtemp(prefix="nnb-resume-")  # the R -> R search is computed once and reused
+    totals = {}
+    for gen in ("model", "oracle", "gaussian"):
+        (gm, w, c) = timed(lambda: generation_metrics(sets[gen], sets["refs"], progress=pr, threads=threads,
+                                                      resume_dir=resume, return_stats=True))
+        print(f"  {gen}: MMD-CD x1e3 {gm['mmd_cd']:.3f}, COV {gm['cov_cd']:.1f} %, 1-NNA {gm['nna_cd']:.2f} % "
+              f"(ref {gm['nna_cd_acc_ref']:.1f}, sample {gm['nna_cd_acc_sample']:.1f}), load {load()}", flush=True)
+        for part, st in gm["cd_search"].items():
+            note = " (read back)" if st["resumed"] else ""
+            rows.append((f"{gen} {part}{note}", st["candidates"], st["computed"] if not st["resumed"] else 0,
+                         st["pruned"] / st["candidates"], st["distances"] if not st["resumed"] else 0, st["seconds"], None,
+                         None))
+        rows.append((f"{gen} metrics total (incl. JSD)", "", "", "", "", w, c, (target / n) ** 2))
+        totals[gen] = (w, c)
+    for name in ("model", "oracle", "gaussian", "refs"):
+        (res, w, c) = timed(lambda: nearest_chamfer(idx[name], idx["train"], threads=threads, progress=pr,
+                                                    return_stats=True, desc=f"novelty {name}"))
+        st = res[2]
+        print(f"  novelty {name}: median {np.median(res[0]):.3e}, load {load()}", flush=True)
+        rows.append((f"novelty {name} -> train", st.candidates, st.computed, st.pruned_share, st.distances, w, c,
+                     target / n))
+        totals[f"novelty {name}"] = (w, c)
+    # the previous engine on a subsample, extrapolated
+    k = args.old_subsample
+    old = []
+    if k:
+        sub = slice(0, k)
+        (_, w, c) = timed(lambda: pairwise_chamfer(idx["model"][sub], idx["refs"][sub], threads=threads, progress=False))
+        per_pair = (w / (k * k), c / (k * k))
+        mat_pairs = n * n + n * (n - 1)
+        old.append((f"matrices, one generator ({k}x{k} S x R measured)", mat_pairs, per_pair))
+        for name in ("model", "gaussian"):
+            (res, w, c) = timed(lambda: nearest_chamfer(idx[name][sub], idx["train"], threads=threads, progress=False,
+                                                        bound=False, return_stats=True))
+            old.append((f"novelty {name}, no bound ({k} queries measured)", n * t_n, (w / (k * t_n), c / (k * t_n))))
+    head = (f"{'part':>44} {'pairs':>10} {'computed':>10} {'pruned %':>8} {'distances':>14} {'wall s':>8} {'CPU s':>8} "
+            f"{f'CPU s x{target}':>12}")
+    print("\n" + head + "\n" + "-" * len(head))
+    for name, pairs, comp, pr_, dist, w, c, sc in rows:
+        print(f"{name:>44} {pairs!s:>10} {comp!s:>10} {('' if pr_ == '' else f'{100 * pr_:.2f}'):>8} {dist!s:>14} "
+              f"{w:>8.1f} {'' if c is None else f'{c:.1f}':>8} {'' if sc is None else f'{c * sc:.0f}':>12}")
+    tw = sum(r[5] for r in rows if r[6] is not None)
+    tc = sum(r[6] for r in rows if r[6] is not None)
+    tx = sum(r[6] * r[7] for r in rows if r[6] is not None)
+    print(f"{'TOTAL (measured, this load)':>44} {'':>10} {'':>10} {'':>8} {'':>14} {tw:>8.1f} {tc:>8.1f} {tx:>12.0f}"
+          f"   load {load()}")
+    if target != n:
+        print(f"(CPU s x{target}: EXTRAPOLATED to {target} samples = references per generator: metrics by (target / n)^2 "
+              f"pairs, an upper bound as the pruned share grows with the set; novelty by target / n queries, same "
+              f"{t_n} candidates; on 2 quiet cores the wall time is about CPU / 2)")
+    if old:
+        print("\nprevious engine, EXTRAPOLATED from a subsample (same run):")
+        tot_w = tot_c = 0.0
+        for name, pairs, (pw, pc) in old:
+            mult = 3 if name.startswith("matrices") else 1
+            print(f"  {name}: {1e3 * pw:.4f} ms/pair wall, {1e3 * pc:.4f} CPU -> {pairs} pairs: {pw * pairs:.0f} s wall, "
+                  f"{pc * pairs:.0f} s CPU" + (" (x3 generators)" if mult == 3 else ""))
+        mw, mc = old[0][2]
+        nw = np.mean([o[2][0] for o in old[1:]]) if len(old) > 1 else 0.0
+        nc = np.mean([o[2][1] for o in old[1:]]) if len(old) > 1 else 0.0
+        tot_w = 3 * mw * (n * n + n * (n - 1)) + 4 * nw * n * t_n
+        tot_c = 3 * mc * (n * n + n * (n - 1)) + 4 * nc * n * t_n
+        print(f"  whole protocol, previous engine (3 x matrices + 4 x novelty at the mean of the rows above): "
+              f"{tot_w / 60:.0f} min wall, {tot_c / 60:.0f} min CPU")
+
 
 if __name__ == "__main__":
     main()
