@@ -401,7 +401,7 @@ class CloudGrid:
 
 
 _GRID_CACHE: OrderedDict[tuple[str, int], CloudGrid] = OrderedDict()  # content digest -> grid, a few sets
-_GRID_CACHE_SIZE = 4
+_GRID_CACHE_SIZE = 6  # samples, references, training set of evaluate.py, with room for baselines
 
 
 def cloud_grid(X: ArrayLike | CloudIndex, G: int | None = None, threads: int | None = None,
