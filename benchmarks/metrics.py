@@ -375,12 +375,12 @@ def default_protocol(args: argparse.Namespace) -> None:
         sub = slice(0, k)
         (_, w, c) = timed(lambda: pairwise_chamfer(idx["model"][sub], idx["refs"][sub], threads=threads, progress=False))
         per_pair = (w / (k * k), c / (k * k))
-        mat_pairs = n * n + n * (n - 1)
+        mat_pairs = target * target + target * (target - 1)
         old.append((f"matrices, one generator ({k}x{k} S x R measured)", mat_pairs, per_pair))
         for name in ("model", "gaussian"):
             (res, w, c) = timed(lambda: nearest_chamfer(idx[name][sub], idx["train"], threads=threads, progress=False,
                                                         bound=False, return_stats=True))
-            old.append((f"novelty {name}, no bound ({k} queries measured)", n * t_n, (w / (k * t_n), c / (k * t_n))))
+            old.append((f"novelty {name}, no bound ({k} queries measured)", target * t_n, (w / (k * t_n), c / (k * t_n))))
     head = (f"{'part':>44} {'pairs':>10} {'computed':>10} {'pruned %':>8} {'distances':>14} {'wall s':>8} {'CPU s':>8} "
             f"{f'CPU s x{target}':>12}")
     print("\n" + head + "\n" + "-" * len(head))
@@ -397,7 +397,7 @@ def default_protocol(args: argparse.Namespace) -> None:
               f"pairs, an upper bound as the pruned share grows with the set; novelty by target / n queries, same "
               f"{t_n} candidates; on 2 quiet cores the wall time is about CPU / 2)")
     if old:
-        print("\nprevious engine, EXTRAPOLATED from a subsample (same run):")
+        print(f"\nprevious engine, EXTRAPOLATED from a subsample (same run) to {target} samples:")
         tot_w = tot_c = 0.0
         for name, pairs, (pw, pc) in old:
             mult = 3 if name.startswith("matrices") else 1
@@ -406,9 +406,10 @@ def default_protocol(args: argparse.Namespace) -> None:
         mw, mc = old[0][2]
         nw = np.mean([o[2][0] for o in old[1:]]) if len(old) > 1 else 0.0
         nc = np.mean([o[2][1] for o in old[1:]]) if len(old) > 1 else 0.0
-        tot_w = 3 * mw * (n * n + n * (n - 1)) + 4 * nw * n * t_n
-        tot_c = 3 * mc * (n * n + n * (n - 1)) + 4 * nc * n * t_n
-        print(f"  whole protocol, previous engine (3 x matrices + 4 x novelty at the mean of the rows above): "
+        tot_w = 3 * mw * mat_pairs + 4 * nw * target * t_n
+        tot_c = 3 * mc * mat_pairs + 4 * nc * target * t_n
+        print(f"  whole protocol at {target} samples, previous engine (3 x matrices + 4 x novelty at the mean of the "
+              f"rows above): "
               f"{tot_w / 60:.0f} min wall, {tot_c / 60:.0f} min CPU")
 
 
