@@ -373,8 +373,9 @@ def novelty(
 
     With the kdtree engine (the CPU default) this is an exact nearest-neighbour search,
     :func:`spodify.metrics.chamfer.nearest_chamfer`: the same distances and indices as
-    the argmin of the full ``N x T`` matrix, bit for bit, while most pairs stop early
-    (their CD is known to exceed the best so far after part of one direction). The
+    the argmin of the full ``N x T`` matrix, bit for bit, while most candidates are
+    skipped by the grid lower bound (:func:`spodify.metrics.chamfer.chamfer_lower_bound`)
+    and most computed pairs stop early (their CD is known to exceed the best so far). The
     torch engine computes the full matrix.
 
     Args:
