@@ -290,14 +290,21 @@ def _make_direction(bounded: bool):
     compile-time switch, so the matrix kernel carries no per-leaf test."""
 
     @nb.njit(inline="always", **_JIT)
-    def _direction(ap, anode, asrt, bp, bnode, LB, ba, gap, cand, base, limit) -> tuple:
+    def _direction(ap, anode, asrt, bp, bnode, LB, ba, gap, cand, base, limit, rest, other) -> tuple:
         """``ba[k] = min_b |a_k - b|^2`` for every slot k of A (steps 1-4 of the module
         docstring); ``gap (LB,)``, ``cand (>= ceil(LB / 64),)`` int64 scratch.
 
         The real points' minima are summed (float64) leaf by leaf, in slot order; bounded,
-        after each leaf, if ``base + sum / P > limit`` the direction stops (the rest of ``ba`` is then
+        after each leaf i, if ``base + sum / P > limit`` the direction stops (the rest of ``ba`` is then
         undefined). The sum only grows and rounding is monotone, so a stopped pair's CD
-        (``base`` plus the full mean, the same expression) is ``> limit`` too. Returns
+        (``base`` plus the full mean, the same expression) is ``> limit`` too. It also
+        stops if ``(base + (sum + rest[i + 1]) / P + other) * KEEP_K > limit``, where
+        ``rest (LA + 1,)`` float64 holds lower bounds of the exact sums of the minima of
+        leaves ``i..LA-1`` (0 at ``LA``) and ``other`` one of the other direction's
+        exact mean (0 when it is done): the computed minima are within 3.1e-7 relative of
+        the exact ones and the float64 sums within ``P 2^-53``, so the pair's computed CD
+        is ``>= (1 - 3.2e-7)`` times that expression ``> limit`` (``KEEP_K = 1 - 1e-6``).
+        Zeros make the test no stronger than the first. Returns
         ``(distances computed, sum, stopped)``."""
         LA = asrt.shape[0] - 1
         P = asrt[LA]
@@ -356,7 +363,7 @@ def _make_direction(bounded: bool):
             if bounded:
                 for t in range(asrt[i + 1] - asrt[i]):  # the real points of the leaf, not its padding
                     total += np.float64(ba[i * S + t])
-                if base + total / P > limit:
+                if base + total / P > limit or (base + (total + rest[i + 1]) / P + other) * KEEP_K > limit:
                     return evals, total, True
         if not bounded:  # the same sum, in the same order
             for i in range(LA):
@@ -372,20 +379,24 @@ _direction_bounded = _make_direction(True)
 
 
 NO_LIMIT = np.finfo(np.float64).max  # a finite "no limit": the kernels compare with it
+KEEP_K = 1.0 - 1e-6  # margin of every test that uses a lower bound (see _make_direction)
 
 
 def _make_pair(direction):
     @nb.njit(inline="always", **_JIT)
-    def _pair(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit) -> tuple:
+    def _pair(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit, ra, rb) -> tuple:
         """``(CD, distances computed, stopped)``: ``stopped`` (CD undefined) as soon as the
         CD is known to exceed ``limit`` (bounded kernel only; see :func:`_make_direction`).
         A flag, not an infinite CD: the kernels' fast-math flags let LLVM assume that no
-        float operation meets an infinity."""
-        evals, ta, stop = direction(ap, anode, asrt, bp, bnode, bsrt.shape[0] - 1, ba, gap, cand, 0.0, limit)
+        float operation meets an infinity. ``ra (LA + 1,)``, ``rb (LB + 1,)``: the lower
+        bounds of the remaining sums of each direction (see :func:`_make_direction`;
+        zeros: none)."""
+        evals, ta, stop = direction(ap, anode, asrt, bp, bnode, bsrt.shape[0] - 1, ba, gap, cand, 0.0, limit, ra,
+                                    rb[0] / bsrt[bsrt.shape[0] - 1])
         if stop:
             return 0.0, evals, True
         mean_a = ta / asrt[asrt.shape[0] - 1]
-        e, tb, stop = direction(bp, bnode, bsrt, ap, anode, asrt.shape[0] - 1, bb, gap, cand, mean_a, limit)
+        e, tb, stop = direction(bp, bnode, bsrt, ap, anode, asrt.shape[0] - 1, bb, gap, cand, mean_a, limit, rb, 0.0)
         return mean_a + tb / bsrt[bsrt.shape[0] - 1], evals + e, stop
 
     return _pair
@@ -407,10 +418,12 @@ def pair_chamfer(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit=NO_L
     be above it (``ba`` / ``bb`` then incomplete).
     """
     _wide_vectors()
+    ra = np.zeros(asrt.shape[0])
+    rb = np.zeros(bsrt.shape[0])
     if limit == NO_LIMIT:
-        cd, evals, stop = _pair(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit)
+        cd, evals, stop = _pair(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit, ra, rb)
     else:
-        cd, evals, stop = _pair_bounded(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit)
+        cd, evals, stop = _pair_bounded(ap, anode, asrt, bp, bnode, bsrt, ba, bb, gap, cand, limit, ra, rb)
     return (math.inf if stop else cd), evals
 
 
@@ -425,45 +438,15 @@ def chamfer_pairs(apts, anode, asrt, bpts, bnode, bsrt, ii, jj, out) -> int:
     bb = np.empty(LB * S, bpts.dtype)
     gap = np.empty(max(LA, LB), apts.dtype)
     cand = np.empty(max(LA, LB), np.int64)
+    ra = np.zeros(LA + 1)
+    rb = np.zeros(LB + 1)
     evals = 0
     for k in range(ii.shape[0]):
         i = ii[k]
         j = jj[k]
-        cd, e, _ = _pair(apts[i], anode[i], asrt, bpts[j], bnode[j], bsrt, ba, bb, gap, cand, NO_LIMIT)
+        cd, e, _ = _pair(apts[i], anode[i], asrt, bpts[j], bnode[j], bsrt, ba, bb, gap, cand, NO_LIMIT, ra, rb)
         out[k] = cd
         evals += e
-    return evals
-
-
-@nb.njit(**_JIT)
-def nearest_pairs(apts, anode, asrt, bpts, bnode, bsrt, rows, order, out_d, out_i) -> int:
-    """For every ``a`` in ``rows``: the cloud ``b`` of B with the smallest CD to ``A[a]``
-    and that CD (``out_d[k]``, ``out_i[k]`` for ``a = rows[k]``); ties go to the lowest
-    index of B. ``order (len(rows), M)``: every index of B once per row, the likely
-    nearest first; each pair is computed with the best CD so far as its limit, so most
-    pairs stop after a part of their first direction. Exact: a stopped pair's CD exceeds
-    the best, a pair equal to it is computed in full. Returns the distances computed."""
-    _wide_vectors()
-    LA = asrt.shape[0] - 1
-    LB = bsrt.shape[0] - 1
-    ba = np.empty(LA * S, apts.dtype)
-    bb = np.empty(LB * S, bpts.dtype)
-    gap = np.empty(max(LA, LB), apts.dtype)
-    cand = np.empty(max(LA, LB), np.int64)
-    evals = 0
-    for k in range(rows.shape[0]):
-        a = rows[k]
-        best = NO_LIMIT
-        bi = -1
-        for q in range(order.shape[1]):
-            b = order[k, q]
-            cd, e, stop = _pair_bounded(apts[a], anode[a], asrt, bpts[b], bnode[b], bsrt, ba, bb, gap, cand, best)
-            evals += e
-            if not stop and (cd < best or (cd == best and b < bi)):
-                best = cd
-                bi = b
-        out_d[k] = best
-        out_i[k] = bi
     return evals
 
 
@@ -471,7 +454,7 @@ def nearest_pairs(apts, anode, asrt, bpts, bnode, bsrt, rows, order, out_d, out_
 def coarse_chamfer(anode, bnode, level, out) -> None:
     """``out[a, b]``: the (squared, both ways, summed) Chamfer distance between the box
     centres of the ``level`` nodes ``[level, 2 level)`` of A's and of B's trees: a cheap
-    proxy that orders the candidates of :func:`nearest_pairs` (not a bound)."""
+    proxy that orders the candidates of :func:`nearest_bounded` when no bound is used (not a bound)."""
     _wide_vectors()
     m = level
     ca = np.empty((anode.shape[0], 3, m))
@@ -504,3 +487,212 @@ def coarse_chamfer(anode, bnode, level, out) -> None:
                     cmin[t] = min(cmin[t], d)
                 rmin[s] = r
             out[a, b] = rmin.sum() / m + cmin.sum() / m
+
+
+# --------------------------------------------------------------------------- #
+# grid lower bound of the Chamfer distance (see spodify.metrics.chamfer.CloudGrid)
+# --------------------------------------------------------------------------- #
+GRID = 16  # default cells per axis of the bound's grid (a power of two)
+_FAR = 1e300  # the open side of a border cell: finite (fast math assumes no infinities)
+
+
+@nb.njit(inline="always", **_JIT)
+def _cell_of(x, G) -> int:
+    """Cell (0..G-1) along one axis of a coordinate: ``[-0.5 + i / G, -0.5 + (i + 1) / G)``
+    for interior cells, the border cells extended to the open half-lines. The cell edges
+    are exact in float64 (G a power of two) and the membership is checked by exact
+    comparisons, so the point lies in its cell's (extended) box whatever the rounding of
+    the first guess."""
+    v = np.float64(x)
+    f = min(max((v + 0.5) * G, -1.0), np.float64(G))
+    i = min(max(int(math.floor(f)), 0), G - 1)
+    while i > 0 and v < -0.5 + i / G:
+        i -= 1
+    while i < G - 1 and v >= -0.5 + (i + 1) / G:
+        i += 1
+    return i
+
+
+@nb.njit(inline="always", **_JIT)
+def _edge_lo(i, G) -> float:
+    return -_FAR if i == 0 else -0.5 + i / G
+
+
+@nb.njit(inline="always", **_JIT)
+def _edge_hi(i, G) -> float:
+    return _FAR if i == G - 1 else -0.5 + (i + 1) / G
+
+
+@nb.njit(inline="always", **_JIT)
+def _box_gap(node, q, xlo, ylo, zlo, xhi, yhi, zhi) -> float:
+    """Squared gap (float64) between node box q and the box ``[xlo, xhi] x ...``; every
+    computed point gap of a point in the node box is ``>=`` it (monotone rounding)."""
+    tx = max(max(xlo - np.float64(node[3, q]), np.float64(node[0, q]) - xhi), 0.0)
+    ty = max(max(ylo - np.float64(node[4, q]), np.float64(node[1, q]) - yhi), 0.0)
+    tz = max(max(zlo - np.float64(node[5, q]), np.float64(node[2, q]) - zhi), 0.0)
+    return tx * tx + ty * ty + tz * tz
+
+
+@nb.njit(**_JIT)
+def grid_sketch(pts, nodes, starts, G, cells, counts, ncell, ell, pcell) -> None:
+    """The bound's data of clouds ``pts (N, 3, L S)``, ``nodes (N, 6, 2L)`` (an index):
+
+    * ``cells (N, C)`` int32 (``C >= min(P, G^3)``): the occupied cells of each cloud
+      (cell id ``(i G + j) G + k``), ascending, ``ncell (N,)`` int64 of them;
+    * ``counts (N, C)`` float64: the cloud's points in each of those cells;
+    * ``ell (N, G^3)`` float32: a lower bound of ``min_{x in box(c), b in cloud} |x - b|^2``
+      for every cell c (border boxes extended outwards; 0 for an occupied cell);
+    * ``pcell (N, L S)`` int32: the cell of every slot's point.
+
+    ``ell`` is found by a nearest-neighbour search from the cell box down the cloud's
+    tree (node boxes prune; leaves' real points, not padding, are measured), in float64;
+    the minimum ``m`` is stored as ``float32(m (1 - 2^-20))``, below the exact value (m's
+    relative error is a few ``2^-53``, the cast's at most ``2^-24``)."""
+    N = pts.shape[0]
+    L = starts.shape[0] - 1
+    G3 = G * G * G
+    occ = np.zeros(G3, np.int64)
+    stack = np.empty(128, np.int64)
+    for n in range(N):
+        p = pts[n]
+        node = nodes[n]
+        occ[:] = 0
+        for leaf in range(L):
+            for t in range(starts[leaf + 1] - starts[leaf]):
+                k = leaf * S + t
+                cc = (_cell_of(p[0, k], G) * G + _cell_of(p[1, k], G)) * G + _cell_of(p[2, k], G)
+                occ[cc] += 1
+                pcell[n, k] = cc
+            for t in range(starts[leaf + 1] - starts[leaf], S):  # padding: the leaf's first point
+                pcell[n, leaf * S + t] = pcell[n, leaf * S]
+        m = 0
+        for c in range(G3):
+            if occ[c] > 0:
+                cells[n, m] = c
+                counts[n, m] = occ[c]
+                m += 1
+                ell[n, c] = 0.0
+                continue
+            ci = c // (G * G)
+            cj = (c // G) % G
+            ck = c % G
+            xlo, xhi = _edge_lo(ci, G), _edge_hi(ci, G)
+            ylo, yhi = _edge_lo(cj, G), _edge_hi(cj, G)
+            zlo, zhi = _edge_lo(ck, G), _edge_hi(ck, G)
+            best = _FAR
+            stack[0] = 1
+            sp = 1
+            while sp > 0:
+                sp -= 1
+                q = stack[sp]
+                if _box_gap(node, q, xlo, ylo, zlo, xhi, yhi, zhi) >= best:
+                    continue
+                if q >= L:  # a leaf: its real points
+                    leaf = q - L
+                    for t in range(starts[leaf + 1] - starts[leaf]):
+                        k = leaf * S + t
+                        x = np.float64(p[0, k])
+                        y = np.float64(p[1, k])
+                        z = np.float64(p[2, k])
+                        tx = max(max(xlo - x, x - xhi), 0.0)
+                        ty = max(max(ylo - y, y - yhi), 0.0)
+                        tz = max(max(zlo - z, z - zhi), 0.0)
+                        best = min(best, tx * tx + ty * ty + tz * tz)
+                else:  # the nearer child on top of the stack
+                    gl = _box_gap(node, 2 * q, xlo, ylo, zlo, xhi, yhi, zhi)
+                    gr = _box_gap(node, 2 * q + 1, xlo, ylo, zlo, xhi, yhi, zhi)
+                    near, far = (2 * q, 2 * q + 1) if gl <= gr else (2 * q + 1, 2 * q)
+                    stack[sp] = far
+                    stack[sp + 1] = near
+                    sp += 2
+            ell[n, c] = np.float32(min(best * (1.0 - 2.0**-20), 3e38))
+        ncell[n] = m
+
+
+@nb.njit(**_JIT)
+def grid_bounds(acells, acounts, ancell, aell, ap, bcells, bcounts, bncell, bell, bp, rows, out) -> None:
+    """``out[k, j] = sum_c counts_A(c) ell_B(c) / P_A + sum_c counts_B(c) ell_A(c) / P_B``
+    for ``a = rows[k]`` and every cloud j of B (arrays of :func:`grid_sketch`; ``ap``,
+    ``bp``: points per cloud): a lower bound of CD(A[a], B[j]), in float64. Loop order
+    keeps one cloud of B in cache for all rows."""
+    for j in range(bell.shape[0]):
+        for k in range(rows.shape[0]):
+            a = rows[k]
+            s = 0.0
+            for t in range(ancell[a]):
+                s += acounts[a, t] * np.float64(bell[j, acells[a, t]])
+            r = 0.0
+            for t in range(bncell[j]):
+                r += bcounts[j, t] * np.float64(aell[a, bcells[j, t]])
+            out[k, j] = s / ap + r / bp
+
+
+@nb.njit(**_JIT)
+def _rest(pcell, ell, srt, out) -> None:
+    """``out[i]``: the sum over the real points of leaves ``i..L-1`` of ``ell`` at their
+    cells (float64; ``out[L] = 0``): lower bounds of the remaining sums of one direction."""
+    L = srt.shape[0] - 1
+    acc = 0.0
+    out[L] = 0.0
+    for i in range(L - 1, -1, -1):
+        for t in range(srt[i + 1] - srt[i]):
+            acc += np.float64(ell[pcell[i * S + t]])
+        out[i] = acc
+
+
+@nb.njit(**_JIT)
+def nearest_bounded(apts, anode, asrt, bpts, bnode, bsrt, rows, order, bound, skip, keep, out_d, out_i, stats,
+                    refine, apcell, aell, bpcell, bell) -> int:
+    """The nearest cloud of B for each row of A, with a lower bound: for ``a = rows[k]`` the candidates of B
+    are tried in ``order[k]`` (ascending ``bound[k]``), ``skip[k]`` (an index of B, or
+    -1) is left out, and the search stops at the first candidate with
+    ``bound[k, b] * keep > best`` (``keep = 1 - 1e-6``; see
+    :func:`spodify.metrics.chamfer.nearest_chamfer` for why nothing after it can be the
+    nearest or tie it). Ties go to the lowest index of B. No candidate: ``(NO_LIMIT, -1)``.
+    ``stats[k] = (pairs computed, pairs pruned, distances computed)``. With ``refine``
+    each computed pair also stops as soon as its partial sums plus the grid bound of the
+    points still to do exceed the best (see :func:`_make_direction`): ``apcell``, ``aell``
+    / ``bpcell``, ``bell`` are :func:`grid_sketch`'s ``pcell`` and ``ell`` of A and B. With ``bound``
+    all 0 and ``order`` by :func:`coarse_chamfer` this is the search without the bound
+    (every candidate computed, stopping early above the best). Returns the distances
+    computed."""
+    _wide_vectors()
+    LA = asrt.shape[0] - 1
+    LB = bsrt.shape[0] - 1
+    ba = np.empty(LA * S, apts.dtype)
+    bb = np.empty(LB * S, bpts.dtype)
+    gap = np.empty(max(LA, LB), apts.dtype)
+    cand = np.empty(max(LA, LB), np.int64)
+    ra = np.zeros(LA + 1)
+    rb = np.zeros(LB + 1)
+    evals = 0
+    M = order.shape[1]
+    for k in range(rows.shape[0]):
+        a = rows[k]
+        best = NO_LIMIT
+        bi = -1
+        done = 0
+        seen = 0
+        e0 = evals
+        for q in range(M):
+            b = order[k, q]
+            if b == skip[k]:
+                continue
+            if bound[k, b] * keep > best:
+                break
+            seen += 1
+            if refine and best != NO_LIMIT:
+                _rest(apcell[a], bell[b], asrt, ra)
+                _rest(bpcell[b], aell[a], bsrt, rb)
+            cd, e, stop = _pair_bounded(apts[a], anode[a], asrt, bpts[b], bnode[b], bsrt, ba, bb, gap, cand, best, ra, rb)
+            evals += e
+            done += 1
+            if not stop and (cd < best or (cd == best and b < bi)):
+                best = cd
+                bi = b
+        out_d[k] = best
+        out_i[k] = bi
+        stats[k, 0] = done
+        stats[k, 1] = M - (1 if 0 <= skip[k] < M else 0) - seen
+        stats[k, 2] = evals - e0
+    return evals
