@@ -11,6 +11,7 @@
 #   guidance_interval with run_dir: [lo, hi], the σ range where guidance applies (null: the run's)
 #   chamfer_threads   CPU threads of the Chamfer engine (null: all CPUs of this process)
 #   workers           processes loading and sampling source meshes for the clouds (null: all CPUs; cached by content)
+#   mesh_format       the format of the samples evaluate draws (ply: binary, 15x faster to write and read than obj)
 #   emd, emd_method (auction | exact | sinkhorn), emd_eps   also MMD / COV / 1-NNA with EMD (slow)
 #   n_points, normalization (unit_cube, the paper's | unit_sphere, PointFlow's), seed, device, regenerate
 defaults:

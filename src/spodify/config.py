@@ -796,6 +796,7 @@ def validate_config(cfg: Any, kind: str) -> None:
         c.number("novelty_train", 0, optional=True, integer=True)
         c.number("chamfer_threads", 1, optional=True, integer=True)
         c.number("workers", 1, optional=True, integer=True)
+        c.choice("mesh_format", MESH_FORMATS)
         c.number("guidance", 0.0, optional=True)
         _check_interval(c, "guidance_interval")
         c.choice("emd", (True, False))

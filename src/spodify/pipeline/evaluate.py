@@ -81,6 +81,8 @@ class EvaluateConfig:
     chamfer_threads: CPU threads of the Chamfer engine (None: all CPUs of this process);
     workers: processes that load and sample the source meshes of a run's references and training
     shapes (None: the CPUs of this process; the clouds do not depend on it);
+    mesh_format: the file format of the samples evaluate draws into <run>/samples (ply: binary, written
+    and read back in ~5 ms a mesh against ~85 ms for obj — 80 s of a 1000-sample evaluation);
     guidance: with run_dir, the autoguidance weight to sample with (None: the run's guide.weight;
     1: the main network alone), guidance_interval: [lo, hi], the σ range where it applies (None:
     the run's guide.sigma_lo/hi); samples drawn at another weight or interval are drawn again;
@@ -101,6 +103,7 @@ class EvaluateConfig:
     baselines: bool = True
     chamfer_threads: Optional[int] = None
     workers: Optional[int] = None
+    mesh_format: str = "ply"
     guidance: Optional[float] = None
     guidance_interval: Optional[list[float]] = None
     n_points: int = 2048
@@ -554,7 +557,7 @@ def _samples_for(generator, artifact, sample_dir: Path, n: int, cfg: EvaluateCon
         if gen:
             print(f"[evaluate] {sample_dir}: its samples were made otherwise (samples_key {gen.get('samples_key')} != {key}): sampling again")
         gen = generate_samples(generator, artifact, sample_dir, num_samples=n, batch_size=64, seed=cfg.seed,
-                               sampler=dict(generator.sampler), progress=cfg.progress)
+                               sampler=dict(generator.sampler), mesh_format=cfg.mesh_format, progress=cfg.progress)
     return gen
 
 
