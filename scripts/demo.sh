@@ -10,12 +10,12 @@ set -euo pipefail
 PY=${1:-python}
 OUT=${DEMO_DIR:-outputs/demo}
 N=${DEMO_SHAPES:-3000}
-STEPS=${DEMO_STEPS:-8000}
+STEPS=${DEMO_STEPS:-9000}
 REFS=${DEMO_REFERENCES:-200}
-COMMON="data.num_shapes=$N paths.cache_dir=${DEMO_CACHE:-.cache}"   # data=chairs: 10 % validation, 10 % test, basis on min(1000, rest)
+COMMON="data.num_shapes=$N encoder.pictures=${DEMO_PICTURES:-false} paths.cache_dir=${DEMO_CACHE:-.cache}"   # data=chairs: 10 % validation, 10 % test, basis on min(1000, rest)
 
-echo "== 1/4 prepare + reconstruct: $N procedural chairs at 64³ → spectral basis; 4 shapes per split rebuilt from d=512 features"
-$PY generate.py mode=reconstruct $COMMON d=512 max_shapes=4 n_points=20000 out_dir=$OUT/reconstruct
+echo "== 1/4 prepare + reconstruct: $N procedural chairs at 64³ → spectral basis; 2 shapes per split rebuilt from d=512 features"
+$PY generate.py mode=reconstruct $COMMON d=512 max_shapes=2 n_points=10000 out_dir=$OUT/reconstruct
 
 echo "== 2/4 train: EDM on d=512 spectral features of every training chair, $STEPS steps (guide beside it)"
 $PY train.py $COMMON trainer.max_steps=$STEPS monitor.preview_every_n_steps=$((STEPS / 2)) hydra.run.dir=$OUT/train
