@@ -31,20 +31,23 @@ from spodify.device import resolve_device
 from spodify.diffusion.edm import EDMPrecond
 from spodify.diffusion.normalize import AlphaNormalizer
 from spodify.diffusion.sampling import autoguided, check_guidance_interval, invert, sample
+from spodify.diffusion.targets import NETWORK_TARGETS, check_config_targets, check_target
 
 CHECKPOINT_KEY = "spodify"
 SAMPLER_KEYS = tuple(f.name for f in fields(SamplerConfig))  # num_steps, sigma_min, …, S_noise
 
 
-def build_network(model_cfg: dict, d: int) -> nn.Module:
+def build_network(model_cfg: dict, d: int, key: str = "model", where: str = "config") -> nn.Module:
     """The raw network F named by a model config's `_target_`, built with `d` and the other keys.
 
     Training builds it with `hydra.utils.instantiate(model_cfg, d=d)`; this is the same call for
     a flat config, without Hydra, so a checkpoint loads with torch only (tests/test_module.py
-    holds the two to the same weights).
+    holds the two to the same weights). The `_target_` must be one of `NETWORK_TARGETS`: anything
+    else is refused before it is imported (`key` and `where` name it in the error).
     """
+    target = check_target(model_cfg.get("_target_"), f"{key}._target_", NETWORK_TARGETS, where)
     kwargs = {k: v for k, v in dict(model_cfg).items() if k != "_target_"}
-    module_name, _, cls_name = str(model_cfg["_target_"]).rpartition(".")
+    module_name, _, cls_name = target.rpartition(".")
     return getattr(importlib.import_module(module_name), cls_name)(d=int(d), **kwargs)
 
 
@@ -59,14 +62,25 @@ def last_checkpoint(run_dir: str | Path) -> Path:
 
 
 def load_checkpoint(path: str | Path) -> dict:
-    """A Lightning checkpoint read with torch only (plain data, no pickled objects)."""
+    """A Lightning checkpoint read with torch only (plain data, no pickled objects).
+
+    Every `_target_` in the configs it carries (the "spodify" entry's and the hyper-parameters')
+    must be on the allow-list (`spodify.diffusion.targets`): a checkpoint naming other code is
+    refused here, before anything builds from it."""
     from spodify.config import EncoderBackend  # the one enum a run's config carries (encoder.backend)
 
     with torch.serialization.safe_globals([EncoderBackend]):
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     if ckpt.get(CHECKPOINT_KEY) is None:
         raise ValueError(f"{path} is not a SpoDify checkpoint (no '{CHECKPOINT_KEY}' entry)")
+    check_checkpoint_targets(ckpt, f"checkpoint {path}")
     return ckpt
+
+
+def check_checkpoint_targets(ckpt: dict, where: str) -> None:
+    """Refuse a checkpoint whose stored configs name a `_target_` outside the allow-list."""
+    check_config_targets((ckpt.get(CHECKPOINT_KEY) or {}).get("config"), where)
+    check_config_targets((ckpt.get("hyper_parameters") or {}).get("cfg"), where)
 
 
 def check_artifact_hash(info: dict, artifact_dir: str | Path, artifact_hash: str, ckpt_path: str | Path | None = None) -> None:
@@ -108,14 +122,15 @@ class Generator:
         ckpt = load_checkpoint(path)
         info = ckpt[CHECKPOINT_KEY]
         cfg = info.get("config") or ckpt["hyper_parameters"]["cfg"]
-        net = EDMPrecond(build_network(cfg["model"], int(cfg["d"])), sigma_data=float(info["sigma_data"]))
+        net = EDMPrecond(build_network(cfg["model"], int(cfg["d"]), "model", f"checkpoint {path}"), sigma_data=float(info["sigma_data"]))
         state = ckpt["state_dict"]
         prefix = "net_ema." if any(k.startswith("net_ema.") for k in state) else "net."
         net.load_state_dict({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
         guide, weight, interval = None, 1.0, (0.0, float("inf"))
         guide_cfg = cfg.get("guide") or {}
         if guide_cfg.get("enabled"):
-            guide = EDMPrecond(build_network(guide_cfg["model"], int(cfg["d"])), sigma_data=float(info["sigma_data"]))
+            guide = EDMPrecond(build_network(guide_cfg["model"], int(cfg["d"]), "guide.model", f"checkpoint {path}"),
+                               sigma_data=float(info["sigma_data"]))
             gprefix = "guide_ema." if any(k.startswith("guide_ema.") for k in state) else "guide."
             guide.load_state_dict({k[len(gprefix):]: v for k, v in state.items() if k.startswith(gprefix)})
             weight = float(guide_cfg.get("weight", 1.0))
@@ -200,4 +215,4 @@ class Generator:
         return invert(self.denoiser(guidance), y, progress=progress, **kw).cpu()
 
 
-__all__ = ["Generator", "CHECKPOINT_KEY", "build_network", "check_artifact_hash", "last_checkpoint", "load_checkpoint", "sampler_kwargs"]
+__all__ = ["Generator", "CHECKPOINT_KEY", "build_network", "check_artifact_hash", "check_checkpoint_targets", "last_checkpoint", "load_checkpoint", "sampler_kwargs"]

@@ -49,7 +49,9 @@ from torch import Tensor, nn
 from spodify.diffusion.denoiser import count_parameters
 from spodify.diffusion.edm import EDMPrecond
 from spodify.config import OptimConfig, as_dict
-from spodify.diffusion.generator import CHECKPOINT_KEY, Generator, build_network, check_artifact_hash, load_checkpoint
+from spodify.diffusion.generator import (CHECKPOINT_KEY, Generator, build_network, check_artifact_hash, check_checkpoint_targets,
+                                         load_checkpoint)
+from spodify.diffusion.targets import check_config_targets
 from spodify.diffusion.loss import SpoDifyLoss
 from spodify.diffusion.normalize import AlphaNormalizer
 
@@ -153,10 +155,12 @@ def instantiate_parts(cfg: DictConfig | dict) -> tuple[nn.Module, Callable[..., 
       optimizer  `optim._target_` as a partial (`_partial_: true`): the module calls it with its
                  parameters (and `fused` where the device has the fused kernel)
 
-    A config saved before `optim` had a `_target_` gets OptimConfig's (AdamW).
+    A config saved before `optim` had a `_target_` gets OptimConfig's (AdamW). Every `_target_` in
+    cfg must be on the allow-list (`spodify.diffusion.targets`), checked before Hydra imports any.
     """
     from hydra.utils import instantiate
 
+    check_config_targets(cfg, "training config")
     net = instantiate(cfg["model"], d=int(cfg["d"]))
     optim = {**as_dict(OptimConfig()), **as_dict(cfg["optim"])}
     optimizer = instantiate({k: v for k, v in optim.items() if k not in OPTIMIZER_EXTRAS}, _convert_="all")
@@ -188,7 +192,7 @@ class SpoDifyModule(pl.LightningModule):
         self.guide_optimizer: Optional[torch.optim.Optimizer] = None
         self._guide_optimizer_state: Optional[dict] = None  # from a checkpoint, until the optimizer exists
         if guide_cfg.get("enabled"):
-            self.guide = EDMPrecond(build_network(guide_cfg["model"], self.d), sigma_data=1.0)
+            self.guide = EDMPrecond(build_network(guide_cfg["model"], self.d, "guide.model", "training config"), sigma_data=1.0)
             self.guide_ema = copy.deepcopy(self.guide).requires_grad_(False) if c.ema.enabled else None
         self.num_parameters = count_parameters(self.net)
         self.lam = float(c.loss["lambda"])
@@ -387,6 +391,7 @@ class SpoDifyModule(pl.LightningModule):
         info = checkpoint.get(CHECKPOINT_KEY)
         if info is None:
             raise ValueError("not a SpoDify checkpoint: it has no 'spodify' entry (α statistics, artifact hash)")
+        check_checkpoint_targets(checkpoint, f"checkpoint {getattr(self._trainer, 'ckpt_path', None) or ''}".strip())
         dm = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
         if dm is not None and dm.artifact is not None:
             check_artifact_hash(info, dm.artifact.root, dm.artifact.content_hash, getattr(self._trainer, "ckpt_path", None))
