@@ -6,8 +6,10 @@ lightning-hydra-template: the network F (`model._target_`) and the optimizer as 
 built here from `loss.*`: it needs the data statistics known only at setup, and its key
 `lambda` cannot be a Python argument name. It holds two copies of the preconditioned
 network, `net` (trained) and `net_ema` (the EMA, used for validation, previews and
-sampling — NVlabs/edm's layout), so the checkpoint's state dict carries both and
-resume needs nothing special. The EMA's profile is `ema_beta`'s: EDM2's power function
+sampling — NVlabs/edm's layout), so the checkpoint's state dict carries both. Resume is
+exact on one device: the checkpoint also holds the random generators' states (`rng_states`,
+restored in on_train_start, after seed_everything) and the unlogged training sums, and the EMA
+update and log flush of step t run in `optimizer_step`, before any callback checkpoints step t. The EMA's profile is `ema_beta`'s: EDM2's power function
 (`ema.gamma`, the default: the iterates weighted ∝ τ^γ, a function of the step alone, so a
 resumed run continues it exactly) or the exponential one (`ema.decay`). Per-step work stays on the device: loss terms and
 σ-binned sums are accumulated in one tensor and sent to the logger every
@@ -145,6 +147,40 @@ def ema_beta(t: int, k: int = 1, *, decay: float = 0.999, warmup: bool = True, g
     return min(beta, (1 + t) / (10 + t)) if warmup else beta
 
 
+RNG_KEY = "rng_states"  # the checkpoint entry of the random generators' states (`rng_states`)
+LOG_SUMS_KEY = "train_log_sums"  # the checkpoint entry of the unlogged training sums (`_HotState.acc`)
+
+
+def rng_states() -> dict[str, Any]:
+    """The global random generators' states as plain data a weights_only load reads: torch (CPU, and
+    every CUDA device's), numpy's legacy global generator, Python's `random`."""
+    import random
+
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    version, mt, gauss = random.getstate()
+    out: dict[str, Any] = {"torch": torch.get_rng_state(), "numpy": [kind, torch.from_numpy(np.asarray(keys, dtype=np.int64)), int(pos),
+                           int(has_gauss), float(cached)], "python": [int(version), list(mt), gauss]}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        out["cuda"] = torch.cuda.get_rng_state_all()
+    return out
+
+
+def set_rng_states(state: dict[str, Any]) -> None:
+    """Restore what `rng_states` saved (a generator it does not hold is left as it is)."""
+    import random
+
+    if "torch" in state:
+        torch.set_rng_state(state["torch"].cpu())
+    if "numpy" in state:
+        kind, keys, pos, has_gauss, cached = state["numpy"]
+        np.random.set_state((kind, np.asarray(keys, dtype=np.uint32), int(pos), int(has_gauss), float(cached)))
+    if "python" in state:
+        version, mt, gauss = state["python"]
+        random.setstate((int(version), tuple(int(v) for v in mt), gauss))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
 OPTIMIZER_EXTRAS = ("warmup_steps", "decay_steps", "grad_clip")  # optim keys the module applies itself (not the optimizer's arguments)
 
 
@@ -214,6 +250,7 @@ class SpoDifyModule(pl.LightningModule):
         self.t_train_start: Optional[float] = None
         self.interval_rates: list[float] = []
         self.replicas_in_sync: Optional[bool] = None  # set at the end of a multi-process fit
+        self._rng_to_restore: Optional[dict] = None  # a checkpoint's RNG states, until on_train_start
 
     @classmethod
     def from_config(cls, cfg: DictConfig | dict) -> "SpoDifyModule":
@@ -359,19 +396,28 @@ class SpoDifyModule(pl.LightningModule):
         self.hot.acc[self.hot.slots.guide_loss] += guide_terms.loss.detach().sum()
         return terms.loss.mean() + guide_terms.loss.mean()  # disjoint parameters: each network gets its own gradient
 
-    @torch.no_grad()
-    def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
-        self._update_ema()
+    def optimizer_step(self, epoch: int, batch_idx: int, optimizer: Any, optimizer_closure: Optional[Callable[[], Any]] = None) -> None:
+        """Step the optimizer, then update the EMA and flush the logs of that step, here and not in
+        on_train_batch_end: Lightning calls the callbacks' on_train_batch_end (ModelCheckpoint writes
+        step_NNNNNN.ckpt and last.ckpt there) before the module's, so work done there would be missing
+        from the checkpoint of its own step. The trainer counts this step once the hook returns, so it
+        is step global_step + 1 here."""
+        super().optimizer_step(epoch, batch_idx, optimizer, optimizer_closure)
+        t = int(self.trainer.global_step) + 1 if self._trainer is not None else 0
+        with torch.no_grad():
+            self._update_ema(t)
         if self.hot.acc_steps >= self.hot.log_every:
-            self._flush_logs()
+            self._flush_logs(step=t)
 
     @torch.no_grad()
-    def _update_ema(self) -> None:
-        """θ_ema ← β θ_ema + (1 − β) θ every k steps, β from `ema_beta` (power or exponential profile)."""
+    def _update_ema(self, t: Optional[int] = None) -> None:
+        """θ_ema ← β θ_ema + (1 − β) θ every k steps after optimiser step t (default: the trainer's
+        global step, 0 without a trainer), β from `ema_beta` (power or exponential profile)."""
         hot = self.hot
         if self.net_ema is None:
             return
-        t = self.trainer.global_step if self._trainer is not None else 0
+        if t is None:
+            t = self.trainer.global_step if self._trainer is not None else 0
         k = hot.ema_every
         if t % k:
             return
@@ -399,6 +445,10 @@ class SpoDifyModule(pl.LightningModule):
         keep = {k: v for k, v in info.items() if k not in ("alpha_min", "alpha_max", "config")}
         self.set_data_stats(normalizer, info["sigma_data"], keep)
         self.hot.ema_params = self.hot.ema_sources = self.hot.params = None
+        self._rng_to_restore = checkpoint.get(RNG_KEY)  # set in on_train_start, after anything that seeds
+        sums = checkpoint.get(LOG_SUMS_KEY)
+        if sums is not None and sums.get("acc") is not None:
+            self.hot.acc, self.hot.acc_steps, self.hot.acc_count = sums["acc"].clone(), int(sums["steps"]), int(sums["count"])
         state = checkpoint.get("guide_optimizer")
         if state is not None and self.guide_optimizer is not None:  # optimizers already built (restore after setup)
             self.guide_optimizer.load_state_dict(state)
@@ -418,6 +468,10 @@ class SpoDifyModule(pl.LightningModule):
         )
         if self.guide_optimizer is not None:
             checkpoint["guide_optimizer"] = self.guide_optimizer.state_dict()
+        checkpoint[RNG_KEY] = rng_states()
+        hot = self.hot  # the logging interval in progress: a resumed run logs the same means at the same steps
+        checkpoint[LOG_SUMS_KEY] = {"acc": None if hot.acc is None else hot.acc.detach().cpu().clone(), "steps": hot.acc_steps,
+                                    "count": hot.acc_count}
 
     # --------------------------------------------------------------------- logging without per-step syncs
 
@@ -425,8 +479,10 @@ class SpoDifyModule(pl.LightningModule):
         """Add this step's loss sums, per σ bin too, to the on-device vector (`SumSlots`; no host sync)."""
         hot, slots = self.hot, self.hot.slots
         L = terms.loss.detach()
-        if hot.acc is None or hot.acc.device != L.device:
+        if hot.acc is None:
             hot.acc = torch.zeros(slots.size, device=L.device, dtype=torch.float32)
+        elif hot.acc.device != L.device:  # restored from a checkpoint (CPU) or moved: keep the sums
+            hot.acc = hot.acc.to(L.device)
         acc = hot.acc
         idx = torch.bucketize(terms.sigma.detach().log(), self.sigma_edges)
         acc[slots.LOSS : slots.LOSS_BASIS + 1] += torch.stack([L.sum(), terms.loss_alpha.detach().sum(), terms.loss_basis.detach().sum()])
@@ -455,7 +511,8 @@ class SpoDifyModule(pl.LightningModule):
             metrics["train/grad_norm"] = grad_norm / hot.acc_steps
         return metrics
 
-    def _flush_logs(self, progress_bar: bool = True) -> None:
+    def _flush_logs(self, progress_bar: bool = True, step: Optional[int] = None) -> None:
+        """Send the interval's means to the logger at `step` (default: the trainer's global step) and reset the sums."""
         hot = self.hot
         if hot.acc is None or hot.acc_steps == 0:
             return
@@ -471,7 +528,7 @@ class SpoDifyModule(pl.LightningModule):
             metrics["train/it_per_s"] = rate
         hot.t_log = now
         if self.logger is not None:
-            self.logger.log_metrics(metrics, step=self.global_step)
+            self.logger.log_metrics(metrics, step=self.global_step if step is None else step)
         if progress_bar:
             self.log("loss", metrics["train/loss"], prog_bar=True, logger=False, on_step=True, on_epoch=False)
         hot.acc.zero_()
@@ -481,10 +538,15 @@ class SpoDifyModule(pl.LightningModule):
         return int(self.trainer.world_size) if self._trainer is not None else 1
 
     def on_train_start(self) -> None:
+        resumed_rng, self._rng_to_restore = self._rng_to_restore, None
         if self._world_size() > 1:
             # Same init on every rank (seed_everything, and DDP broadcasts rank 0's weights), but
             # independent σ and η per rank: otherwise rank r's k-th sample gets the same noise on every rank.
-            torch.manual_seed(int(self.cfg.seed) + 1_000_003 * int(self.global_rank))
+            # A checkpoint holds rank 0's generators only: a resumed rank starts a stream of its own at the
+            # resumed step (no replay of step 0's noise, but not the uninterrupted run's draws).
+            torch.manual_seed(int(self.cfg.seed) + 1_000_003 * int(self.global_rank) + 7_919 * int(self.global_step))
+        elif resumed_rng is not None:  # resumed: continue the generators where the checkpoint left them
+            set_rng_states(resumed_rng)
         self.start_step = int(self.global_step)  # > 0 when resumed
         self.t_train_start = time.perf_counter()  # after prepare_data (artifact build) and setup
         self.hot.t_log = None
@@ -577,4 +639,5 @@ def load_module(ckpt_path: str | Path, device: str | torch.device = "cpu") -> Sp
     return module.to(device).eval()
 
 
-__all__ = ["SpoDifyModule", "check_artifact_hash", "ema_beta", "instantiate_parts", "load_module", "lr_factor", "sigma_bin_edges", "CHECKPOINT_KEY", "OPTIMIZER_EXTRAS"]
+__all__ = ["SpoDifyModule", "check_artifact_hash", "ema_beta", "instantiate_parts", "load_module", "lr_factor", "rng_states", "set_rng_states",
+           "sigma_bin_edges", "CHECKPOINT_KEY", "OPTIMIZER_EXTRAS", "RNG_KEY"]

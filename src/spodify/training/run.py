@@ -13,6 +13,8 @@ rank 0 writes run.json (with world_size and replicas_in_sync).
 
 Resume: `ckpt_path=last` with `hydra.run.dir=<old run dir>` continues in place;
 `ckpt_path=<file>` resumes from any checkpoint into a new run directory.
+On one device a resumed run continues bit for bit (tests/test_resume.py): the seed still
+initialises the networks, and the checkpoint's RNG states then replace the seeded ones.
 """
 
 from __future__ import annotations
