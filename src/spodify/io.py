@@ -1,7 +1,7 @@
 """Files that are whole or absent: every writer in spodify goes through here.
 
-Each writer fills a temporary file in the destination's folder and renames it into
-place (`os.replace`, atomic on POSIX), so a killed process never leaves a file that
+Each writer fills a temporary file in the destination's folder, fsyncs it and renames it
+into place (`os.replace`, atomic on POSIX; the folder is fsynced after), so a killed process never leaves a file that
 reads as valid, and concurrent writers of the same path each use their own
 temporary name. The temporary file is removed if writing fails.
 
@@ -34,6 +34,20 @@ def _umask() -> int:
     return mask
 
 
+def _fsync(path: str | Path) -> None:
+    """Flush a file's (or a directory's entries') data to disk; a filesystem that cannot fsync a directory is let be."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # some filesystems refuse fsync on a directory
+        pass
+    finally:
+        os.close(fd)
+
+
 @contextmanager
 def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
     """Yield a fresh temporary path beside `path`; on a clean exit rename it onto `path`.
@@ -49,7 +63,9 @@ def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
         yield Path(tmp)
         if os.path.exists(tmp):
             os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a plain open() would honour the umask
+            _fsync(tmp)  # the data on disk before the name points at it: a crash never leaves a renamed, empty file
         os.replace(tmp, path)
+        _fsync(path.parent)  # the rename itself
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

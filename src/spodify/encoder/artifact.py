@@ -7,7 +7,8 @@ Layout (a directory):
   basis.npy             (m, r) float32        V, orthonormal columns (memory-mapped on load)
   ids.json              {"fit": [...], "heldout": [...]}
   meta.json             encoder settings, coefficient shape, library versions, hashes
-  content_hash.txt      written last: a directory without it is an interrupted write
+  content_hash.txt      written last: a directory without it is an interrupted write; the sha256
+                        of every byte of the files above, checked on load
 """
 
 from __future__ import annotations
@@ -27,12 +28,29 @@ from spodify.io import atomic_save_npy, atomic_write_json, atomic_write_text
 ARTIFACT_FILES = ("features.npy", "heldout_features.npy", "singular_values.npy", "basis.npy", "ids.json", "meta.json")
 
 
-def artifact_content_hash(root: str | Path) -> str:
-    """sha256 over the artifact's small files and the basis' header and a strided sample.
+HASH_CHUNK_BYTES = 1 << 22  # 4 MiB reads: the basis of a large artifact is hashed in constant memory
 
-    Cheap even for a multi-GB basis; changes whenever features, ids, settings or the
-    basis change.
-    """
+
+def artifact_content_hash(root: str | Path) -> str:
+    """sha256 over every byte of every file in ARTIFACT_FILES (each file's name and size first), read in
+    chunks; the first 16 hex digits. Changes whenever any byte of the features, the held-out features,
+    the singular values, the basis, the ids or the settings changes."""
+    root = Path(root)
+    h = hashlib.sha256()
+    buf = bytearray(HASH_CHUNK_BYTES)
+    view = memoryview(buf)
+    for name in ARTIFACT_FILES:
+        path = root / name
+        h.update(f"{name}\0{path.stat().st_size}\0".encode())
+        with open(path, "rb", buffering=0) as f:
+            while n := f.readinto(buf):
+                h.update(view[:n])
+    return h.hexdigest()[:16]
+
+
+def legacy_artifact_content_hash(root: str | Path) -> str:
+    """The hash artifacts were written with before `artifact_content_hash` covered every byte (the small
+    files and a strided sample of the basis); only to recognise such an artifact on load."""
     root = Path(root)
     h = hashlib.sha256()
     for name in ("features.npy", "heldout_features.npy", "singular_values.npy", "ids.json", "meta.json"):
@@ -43,6 +61,22 @@ def artifact_content_hash(root: str | Path) -> str:
     step = max(1, V.shape[0] // 4096)
     h.update(np.ascontiguousarray(V[::step]).tobytes())
     return h.hexdigest()[:16]
+
+
+class ArtifactHashError(ValueError):
+    """An artifact's files do not hash to the content hash recorded when it was written."""
+
+
+def verify_artifact_hash(root: str | Path, recorded: str) -> None:
+    """Raise ArtifactHashError naming `root` unless its files hash to `recorded` (an artifact written before
+    full hashes, with `legacy_artifact_content_hash`, is accepted by that one)."""
+    actual = artifact_content_hash(root)
+    if actual == recorded or legacy_artifact_content_hash(root) == recorded:
+        return
+    raise ArtifactHashError(
+        f"the spectral artifact at {root} is damaged or was changed after it was written: its files hash to {actual}, "
+        f"but content_hash.txt records {recorded}. Delete the directory to rebuild it (a cached artifact) or restore it."
+    )
 
 
 @dataclass
@@ -111,7 +145,9 @@ class SpectralArtifact:
         return self.meta.get("content_hash") or artifact_content_hash(self.root)
 
     @classmethod
-    def load(cls, root: str | Path) -> "SpectralArtifact":
+    def load(cls, root: str | Path, verify: bool = True) -> "SpectralArtifact":
+        """The artifact at `root`; with `verify`, its files are first checked against content_hash.txt
+        (every byte, `verify_artifact_hash`; ArtifactHashError names the directory)."""
         root = Path(root)
         missing = [n for n in ARTIFACT_FILES if not (root / n).exists()]
         if missing:
@@ -121,6 +157,8 @@ class SpectralArtifact:
         hash_file = root / "content_hash.txt"
         if hash_file.exists():
             meta["content_hash"] = hash_file.read_text().strip()
+            if verify:
+                verify_artifact_hash(root, meta["content_hash"])
         return cls(
             root=root,
             features=np.load(root / "features.npy"),
@@ -162,7 +200,7 @@ def save_artifact(
     atomic_write_json(root / "meta.json", meta)
     digest = artifact_content_hash(root)
     atomic_write_text(root / "content_hash.txt", digest)  # concurrent builders: a temporary name each
-    return SpectralArtifact.load(root)
+    return SpectralArtifact.load(root, verify=False)  # hashed just now
 
 
 def artifact_is_complete(root: str | Path) -> bool:

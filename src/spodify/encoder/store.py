@@ -10,7 +10,11 @@ Layout under `root` (one store per set of encoder settings):
 gives a new key, so stale rows are never reused. Each file is written to a temporary
 name and renamed into place (atomic on POSIX), and the .npy goes last, so a killed
 writer never leaves a row that reads as valid; a re-run computes only missing keys.
-Rows are independent files, so many processes or machines can write one store.
+Rows are independent files, so many processes or machines can write one store; the two
+renames of one row happen under the store's file lock (`.write.lock`), so a row's .json
+and .npy always come from the same writer. The .json records the .npy's size and sha256,
+and a row counts as present only when its file matches them (`row_problem`): a truncated or
+damaged row is computed again, not read.
 """
 
 from __future__ import annotations
@@ -22,8 +26,20 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from filelock import FileLock
 
-from spodify.io import atomic_save_npy, atomic_write_json
+from spodify.io import atomic_path, atomic_write_json
+
+_CHUNK = 1 << 22
+
+
+def file_sha256(path: str | Path) -> str:
+    """sha256 (hex) of a file's bytes, read in 4 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb", buffering=0) as f:
+        while chunk := f.read(_CHUNK):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def settings_hash(settings: dict) -> str:
@@ -60,13 +76,44 @@ class CoefficientStore:
 
     # rows
     def has(self, key: str) -> bool:
-        return self.row_path(key).exists()
+        """A whole, undamaged row is stored under `key` (`row_problem` finds nothing wrong)."""
+        return self.row_problem(key) is None
+
+    def row_problem(self, key: str) -> str | None:
+        """Why the row of `key` cannot be used (missing, no record, wrong size or checksum), or None."""
+        path = self.row_path(key)
+        if not path.exists():
+            return "missing"
+        try:
+            info = self.info(key)
+        except (OSError, ValueError) as exc:
+            return f"{self.info_path(key)} unreadable ({exc})"
+        size = path.stat().st_size
+        if "row_bytes" in info:
+            if size != int(info["row_bytes"]):
+                return f"{path} has {size} bytes, {info['row_bytes']} were written"
+            if file_sha256(path) != info.get("row_sha256"):
+                return f"{path} does not match the sha256 recorded when it was written"
+            return None
+        try:  # a row written before sizes and checksums were recorded: its .npy header must match its size
+            row = np.load(path, mmap_mode="r")
+        except (OSError, ValueError) as exc:
+            return f"{path} unreadable ({exc})"
+        if row.offset + row.nbytes != size:
+            return f"{path} has {size} bytes, its header says {row.offset + row.nbytes}"
+        return None
 
     def write(self, key: str, row: np.ndarray, info: dict) -> None:
-        """Store one row atomically (info first, the row last: the row's presence means valid)."""
-        atomic_write_json(self.info_path(key), info)
-        atomic_save_npy(self.row_path(key), np.ascontiguousarray(row, dtype=np.float32).reshape(-1))
-        self.failure_path(key).unlink(missing_ok=True)
+        """Store one row atomically (info first, the row last: the row's presence means written),
+        with the row file's size and sha256 in its info, under the store's write lock."""
+        row_path = self.row_path(key)
+        row_path.parent.mkdir(parents=True, exist_ok=True)
+        with FileLock(self.root / ".write.lock"):
+            with atomic_path(row_path, ".npy") as tmp:
+                np.save(tmp, np.ascontiguousarray(row, dtype=np.float32).reshape(-1))
+                record = dict(info, row_bytes=tmp.stat().st_size, row_sha256=file_sha256(tmp))
+                atomic_write_json(self.info_path(key), record)
+            self.failure_path(key).unlink(missing_ok=True)
 
     def load(self, key: str, mmap: bool = True) -> np.ndarray:
         return np.load(self.row_path(key), mmap_mode="r" if mmap else None)

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from spodify.data.meshio import save_mesh
-from spodify.io import atomic_write_json
+from spodify.io import atomic_save_npy, atomic_write_json
 from spodify.encoder.artifact import SpectralArtifact
 from spodify.diffusion.generator import Generator, check_artifact_hash, last_checkpoint, sampler_kwargs
 
@@ -165,7 +165,7 @@ def write_samples(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     num_samples = len(alpha)
-    np.save(out_dir / "alpha.npy", alpha)
+    atomic_save_npy(out_dir / "alpha.npy", alpha)
     if decode:
         t0 = time.perf_counter()
         meshes = _decode(alpha, artifact, progress)
@@ -280,7 +280,7 @@ def interpolate(
         "meshes": files,
         "gallery": _gallery(meshes, out_dir / "gallery.png", titles, ncols=steps) if gallery else None,
     }
-    np.save(out_dir / "alpha.npy", alpha)
+    atomic_save_npy(out_dir / "alpha.npy", alpha)
     atomic_write_json(out_dir / "interpolation.json", result, sort_keys=False, strict=True)
     return result
 

@@ -28,6 +28,7 @@ from typing import Sequence
 
 import numpy as np
 import trimesh
+from filelock import FileLock
 from tqdm.auto import tqdm
 
 from spodify.config import as_dict, cfg_value
@@ -134,9 +135,14 @@ def _rows_to_compute(sources: Sequence[ShapeSource], store: CoefficientStore, re
     todo: list[tuple[ShapeSource, str]] = []
     for src in tqdm(sources, desc="encode: index", disable=not progress or len(sources) < 2000, unit="shape"):
         key = store.key(src.fingerprint())
-        if store.has(key):
+        problem = store.row_problem(key)
+        if problem is None:
             report.keys[src.id] = key
             report.reused += 1
+            continue
+        if problem != "missing":  # truncated or damaged: encode it again
+            log.warning("re-encoding %s: its stored row is bad (%s)", src.label, problem)
+            todo.append((src, key))
         elif not retry_failures and src.path is not None and (rec := store.failure(key)) is not None:
             # files only: an embedded shape is cheap to retry, and a failure recorded by an
             # older spodify or manifold3d must not hide it forever
@@ -366,9 +372,24 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
     art_dir = artifact_dir_for(cache_dir, data_cfg, encoder_cfg, store.settings, [report.keys[i] for i in candidates],
                                [report.keys[i] for i in heldout])
     if artifact_is_complete(art_dir):
+        log.info("artifact %s: reused", art_dir)
         return art_dir
-    art_dir.mkdir(parents=True, exist_ok=True)
+    art_dir.parent.mkdir(parents=True, exist_ok=True)
+    # One builder per artifact: another process building the same one holds the lock; when it is
+    # released, the artifact is complete and reused (or a killed builder's partial files are rebuilt).
+    with FileLock(art_dir.parent / f".{art_dir.name}.lock"):
+        if artifact_is_complete(art_dir):
+            log.info("artifact %s: reused (built by another process meanwhile)", art_dir)
+            return art_dir
+        _build_artifact(art_dir, data_cfg, encoder_cfg, store, report, ok, candidates, heldout, progress, lazy)
+    log.info("artifact %s: built", art_dir)
+    return art_dir
 
+
+def _build_artifact(art_dir: Path, data_cfg, encoder_cfg, store: CoefficientStore, report: EncodeReport, ok: list[str],
+                    candidates: list[str], heldout: list[str], progress: bool, lazy) -> None:
+    """Select the fit shapes, fit the basis, project the rest, write the artifact and its reports into art_dir."""
+    art_dir.mkdir(parents=True, exist_ok=True)
     fit_ids = select_fit_ids(candidates, data_cfg, store, report.keys, art_dir)
     chosen = set(fit_ids)
     projected_ids = heldout + [c for c in candidates if c not in chosen]  # held out first, then unselected
@@ -384,7 +405,6 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
     meta["created"], meta["versions"] = datetime.now(timezone.utc).isoformat(timespec="seconds"), _library_versions()
     artifact = save_artifact(art_dir, basis, fit_ids, meta, projected_alpha, projected_ids)
     _write_reports(artifact, X, encoder_cfg, report, progress)
-    return art_dir
 
 
 def artifact_dir_for(cache_dir: Path, data_cfg, encoder_cfg, settings: dict, candidate_keys: list[str], heldout_keys: list[str]) -> Path:

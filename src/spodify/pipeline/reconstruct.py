@@ -54,11 +54,31 @@ def compare_meshes(
     return {"chamfer": chamfer_distance(pa, pb), "iou": iou, "empty": False}
 
 
+def input_ids(files: list[str]) -> list[str]:
+    """One id per input file, unique among them: the file's stem, or where stems collide
+    (a/x.obj, b/x.obj) the path's folders too, joined by '_' (a_x, b_x); a path given twice gets '-2', '-3'."""
+    parts = [tuple(x for x in Path(f).with_suffix("").parts if x not in ("/", "\\", "..", ".")) for f in files]
+    ids: list[str] = []
+    for i, p in enumerate(parts):
+        for depth in range(1, len(p) + 1):
+            cand = "_".join(p[-depth:])
+            if all(q[-depth:] != p[-depth:] for j, q in enumerate(parts) if j != i and q != p):
+                break
+        ids.append(cand)
+    seen: dict[str, int] = {}
+    for i, sid in enumerate(ids):
+        seen[sid] = seen.get(sid, 0) + 1
+        if seen[sid] > 1:
+            ids[i] = f"{sid}-{seen[sid]}"
+    return ids
+
+
 def _input_sources(inputs: str) -> list[ShapeSource]:
     p = Path(inputs)
     if p.is_dir():
         return folder_sources(str(p))
-    return [ShapeSource(id=Path(f).stem, path=f) for f in (s.strip() for s in inputs.split(",")) if f]
+    files = [f for f in (s.strip() for s in inputs.split(",")) if f]
+    return [ShapeSource(id=sid, path=f) for sid, f in zip(input_ids(files), files)]
 
 
 def reconstruct_sources(
