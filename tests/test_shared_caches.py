@@ -87,17 +87,18 @@ def test_prepare_reencodes_a_truncated_row_instead_of_failing(tmp_path):
 
 @pytest.fixture()
 def art(tmp_path):
-    return make_synthetic_artifact(tmp_path / "a", n_fit=12, n_heldout=5, coeff_shape=(8, 8, 8))
+    return make_synthetic_artifact(tmp_path / "a", n_fit=12, n_heldout=5, coeff_shape=(16, 16, 32))  # m = 8192 basis rows
 
 
 @pytest.mark.parametrize("name", ARTIFACT_FILES)
 def test_the_content_hash_covers_every_byte_of_every_file(art, name):
-    """Flip one byte in the middle and one near the end of each file (JSON: an inner character): the hash must change.
-    The basis row sampled by the old hash (stride m // 4096) is avoided: the middle row of an odd stride."""
+    """Change one byte at each of several places (four bytes 17 apart in the middle, spanning two
+    neighbouring basis rows, and one near the end; in JSON an inner character): the hash must change
+    every time. The old hash read every other basis row at m = 8192 and missed half of these."""
     path = art.root / name
     original = path.read_bytes()
     before = artifact_content_hash(art.root)
-    positions = [len(original) // 2 + 1, len(original) - 2]
+    positions = [len(original) // 2 + 1 + 17 * j for j in range(4)] + [len(original) - 2]
     for pos in positions:
         changed = bytearray(original)
         changed[pos] = (changed[pos] + 1) % 256 if name.endswith(".npy") else ord("x") if changed[pos] != ord("x") else ord("y")
@@ -170,29 +171,49 @@ def test_generate_writes_alpha_through_the_atomic_writer(tmp_path, monkeypatch):
 # ----------------------------------------------------------------------------- two builders at once
 
 _BUILDER = textwrap.dedent("""
-    import logging, sys
+    import logging, sys, time
+    from pathlib import Path
     from spodify.config import DataConfig, EncoderConfig
     from spodify.pipeline.prepare import prepare_artifact
     logging.basicConfig(level=logging.INFO, stream=sys.stdout, format="%(name)s %(message)s")
     data = DataConfig(name="chairs", family="chairs", num_shapes=8, heldout_fraction=0.25)
     enc = EncoderConfig(resolution=16, workers=0, pictures=False)
+    Path(sys.argv[2]).touch()  # ready
+    while not Path(sys.argv[3]).exists():  # both start building at the same moment
+        time.sleep(0.01)
     print("DIR", prepare_artifact(data, enc, sys.argv[1], progress=False))
 """)
 
 
 @pytest.mark.slow
 def test_two_processes_building_one_artifact_leave_one_consistent_artifact(tmp_path):
+    """Two builders released at once on a store that already holds the rows (so both reach the artifact
+    within milliseconds): exactly one builds, the other waits for it and reuses its artifact."""
+    import shutil
+    import time
+
+    from spodify.pipeline.prepare import prepare_artifact
+
     cache = tmp_path / "cache"
+    data, enc = _tiny_data()
+    shutil.rmtree(prepare_artifact(data, enc, cache, progress=False))  # the rows stay in the store
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
-    procs = [subprocess.Popen([sys.executable, "-c", _BUILDER, str(cache)], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True) for _ in range(2)]
+    go = tmp_path / "go"
+    ready = [tmp_path / f"ready{i}" for i in range(2)]
+    procs = [subprocess.Popen([sys.executable, "-c", _BUILDER, str(cache), str(r), str(go)], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for r in ready]
+    deadline = time.monotonic() + 120
+    while not all(r.exists() for r in ready):
+        assert time.monotonic() < deadline and all(p.poll() is None for p in procs), "a builder did not start"
+        time.sleep(0.02)
+    go.touch()
     outs = [p.communicate(timeout=300)[0] for p in procs]
     assert all(p.returncode == 0 for p in procs), "\n".join(o[-3000:] for o in outs)
     dirs = {line.split(" ", 1)[1] for o in outs for line in o.splitlines() if line.startswith("DIR ")}
     assert len(dirs) == 1
     built = sum(": built" in o for o in outs)
     reused = sum("reused" in o for o in outs)
-    assert (built, reused) == (1, 1), outs  # one builder; the other waited for it and reused its artifact
+    assert (built, reused) == (1, 1), outs
     root = Path(dirs.pop())
     art = SpectralArtifact.load(root)  # verifies every byte against content_hash.txt
     assert art.content_hash == artifact_content_hash(root)
