@@ -27,6 +27,9 @@ class DataConfig:
     heldout_fraction: share of shapes held out of the basis fit (projected, for validation)
     select: which of the remaining shapes fit the basis: all | random | cluster
     select_n: how many to select for random / cluster
+    select_points, select_eigenpairs, select_bandwidth: select=cluster's points per shape P, the
+      diffusion map's eigenpairs k, and its kernel bandwidth ε (a number, "knn" or "median");
+      the defaults are spodify.selection's (tests/test_cache_keys.py holds them equal)
     """
 
     name: str = "chairs"
@@ -41,6 +44,9 @@ class DataConfig:
     heldout_fraction: float = 0.1
     select: str = "all"
     select_n: Optional[int] = None
+    select_points: int = 2048
+    select_eigenpairs: int = 64
+    select_bandwidth: Any = "knn"
 
 
 class EncoderBackend(str, Enum):
@@ -480,6 +486,11 @@ def _check_data(c: _Checks) -> None:
     c.choice("data.select", SELECT_MODES)
     if cfg_value(c.cfg, "data.select") in ("random", "cluster"):
         c.number("data.select_n", 1, integer=True)
+    c.number("data.select_points", 1, integer=True)
+    c.number("data.select_eigenpairs", 1, integer=True)
+    bw = cfg_value(c.cfg, "data.select_bandwidth") if c.has("data.select_bandwidth") else "knn"
+    if bw not in ("knn", "median"):
+        c.number("data.select_bandwidth", 0.0, lo_open=True)
     c.choice("data.split", MODELNET_SPLITS)
     c.number("data.heldout_fraction", 0.0, 1.0, hi_open=True)
     c.number("data.max_shapes", 1, optional=True, integer=True)

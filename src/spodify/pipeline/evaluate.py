@@ -370,8 +370,7 @@ def evaluate_baselines(artifact, train_alpha: np.ndarray, refs, train, n: int, o
     rows = {}
     for kind in BASELINES:
         # the runs of a λ sweep share artifact, d and references: score each baseline once per process
-        key = (kind, artifact.content_hash, train_alpha.shape, float(train_alpha.sum()), n, cfg.seed, cfg.n_points,
-               cfg.normalization, len(refs), 0 if train is None else len(train))
+        key = baseline_key(kind, artifact.content_hash, train_alpha, n, refs, train, cfg)
         if key not in _BASELINE_ROWS:
             alpha = baseline_alpha(kind, train_alpha, n, seed=cfg.seed)
             meshes = decode_features(alpha, artifact, progress=cfg.progress)
@@ -384,6 +383,35 @@ def evaluate_baselines(artifact, train_alpha: np.ndarray, refs, train, n: int, o
 
 
 _BASELINE_ROWS: dict[tuple, dict] = {}
+# The EvaluateConfig fields a baseline's scores depend on (in `baseline_key`), and the rest with why not
+# (tests/test_cache_keys.py fails on a field in neither).
+BASELINE_KEY_FIELDS = ("seed", "n_points", "normalization", "emd", "emd_method", "emd_eps", "max_references", "novelty_train",
+                       "num_samples")
+BASELINE_KEY_IGNORES = {
+    "run_dir": "the run's artifact (content hash), training α and references are in the key",
+    "samples": "folders mode: no baselines", "references": "folders mode: no baselines", "train": "folders mode: no baselines",
+    "sweep_dir": "each run's artifact, α and references are in the key", "out_dir": "where the rows are written, not what they hold",
+    "baselines": "whether baselines run at all", "chamfer_threads": "the same distances on more threads",
+    "guidance": "the trained model's sampling, not a baseline's", "guidance_interval": "the trained model's sampling, not a baseline's",
+    "device": "the same numbers on another device", "regenerate": "the trained model's samples, not a baseline's",
+    "progress": "progress bars", "cache_dir": "where Chamfer matrices are cached (keyed by the clouds' bytes)",
+}
+
+
+def baseline_key(kind: str, artifact_hash: str, train_alpha: np.ndarray, n: int, refs, train, cfg: EvaluateConfig) -> tuple:
+    """What a baseline's scores depend on: its kind, the artifact, the training α (their bytes), n, the
+    references and training shapes (count and content digest where they are arrays) and `BASELINE_KEY_FIELDS`."""
+    import hashlib
+
+    def digest(x) -> str:
+        if x is None:
+            return "none"
+        if isinstance(x, np.ndarray):
+            return hashlib.sha256(np.ascontiguousarray(x).tobytes()).hexdigest()[:16] + str(x.shape)
+        return f"{type(x).__name__}:{len(x)}"
+
+    return (kind, artifact_hash, digest(np.asarray(train_alpha)), int(n), digest(refs), digest(train),
+            tuple(repr(getattr(cfg, f)) for f in BASELINE_KEY_FIELDS))
 
 
 def evaluate(cfg: EvaluateConfig) -> Any:

@@ -240,17 +240,17 @@ def cluster_fit_ids(
 
     Meshes are loaded from `list_sources(data_cfg)` (only for clouds not yet cached); clouds
     and the Chamfer matrix are cached under `cache_dir` (default `<store.root>/selection`).
-    Optional config keys `data.select_points` (P), `data.select_eigenpairs` (k) and
-    `data.select_bandwidth` (a number, "knn" or "median") are read when present; the keyword
-    arguments win. With `art_dir`, writes `selection.json` and `diffusion_map.png` there, and
+    `data.select_points` (P), `data.select_eigenpairs` (k) and `data.select_bandwidth` (a number,
+    "knn" or "median") set the selection (a config without them, selection's defaults); the
+    keyword arguments win, and the artifact key (`artifact_dir_for`) covers the config's three. With `art_dir`, writes `selection.json` and `diffusion_map.png` there, and
     returns the ids of an existing `selection.json` whose inputs match without recomputing.
     """
     from spodify import selection
 
     n, seed = int(data_cfg.select_n), int(data_cfg.seed)
-    n_points = int(n_points or cfg_value(data_cfg, "select_points", selection.DEFAULT_POINTS))
-    n_eigenpairs = int(n_eigenpairs or cfg_value(data_cfg, "select_eigenpairs", selection.DEFAULT_EIGENPAIRS))
-    epsilon = epsilon if epsilon is not None else cfg_value(data_cfg, "select_bandwidth", "knn")
+    n_points = int(n_points or cfg_value(data_cfg, "select_points", SELECTION_KEY_DEFAULTS["select_points"]))
+    n_eigenpairs = int(n_eigenpairs or cfg_value(data_cfg, "select_eigenpairs", SELECTION_KEY_DEFAULTS["select_eigenpairs"]))
+    epsilon = epsilon if epsilon is not None else cfg_value(data_cfg, "select_bandwidth", SELECTION_KEY_DEFAULTS["select_bandwidth"])
     if not 1 <= n <= len(candidates):
         raise ValueError(f"data.select=cluster needs 1 <= data.select_n <= {len(candidates)} (got {n})")
     cand_keys = [keys[c] for c in candidates]
@@ -407,6 +407,28 @@ def _build_artifact(art_dir: Path, data_cfg, encoder_cfg, store: CoefficientStor
     _write_reports(artifact, X, encoder_cfg, report, progress)
 
 
+# The cluster selection's settings in the artifact key, with the value a config without them means
+# (spodify.selection's defaults, which DataConfig's equal).
+SELECTION_KEY_DEFAULTS = {"select_points": 2048, "select_eigenpairs": 64, "select_bandwidth": "knn"}
+# Config fields the artifact key leaves out on purpose, each with why (tests/test_cache_keys.py fails on a
+# DataConfig / EncoderConfig field that is neither in the key nor here).
+ARTIFACT_KEY_IGNORES = {
+    "data.name": "in the directory name itself (<name>-R<res>-<hash>)",
+    "data.source": "chooses the shapes: their row keys (settings + file content) are in the key",
+    "data.family": "chooses the shapes: their row keys are in the key",
+    "data.num_shapes": "chooses the shapes: their row keys are in the key",
+    "data.root": "chooses the shapes: their row keys are in the key",
+    "data.categories": "chooses the shapes: their row keys are in the key",
+    "data.split": "chooses the shapes: their row keys are in the key",
+    "data.max_shapes": "chooses the shapes: their row keys are in the key",
+    "data.heldout_fraction": "splits the shapes: the keys of each split are in the key",
+    "encoder.workers": "how many processes encode, not what they compute",
+    "encoder.backend": "where encoding and the SVD run, not what they compute",
+    "encoder.scheduler": "where encoding and the SVD run, not what they compute",
+    "encoder.pictures": "PNGs written beside the artifact, not part of it",
+}
+
+
 def artifact_dir_for(cache_dir: Path, data_cfg, encoder_cfg, settings: dict, candidate_keys: list[str], heldout_keys: list[str]) -> Path:
     """<cache>/artifacts/<data>-R<res>-<hash>: the hash covers the row settings, the rank cap, the
     selection rule and the rows of both splits, so a changed input never reuses a directory."""
@@ -414,6 +436,7 @@ def artifact_dir_for(cache_dir: Path, data_cfg, encoder_cfg, settings: dict, can
         "settings": settings,
         "max_rank": encoder_cfg.max_rank,
         "select": [data_cfg.select, data_cfg.select_n, data_cfg.seed],
+        "selection": [cfg_value(data_cfg, k, d) for k, d in SELECTION_KEY_DEFAULTS.items()],
         "candidates": candidate_keys,
         "heldout": heldout_keys,
     }
