@@ -133,10 +133,15 @@ def test_normalizer_kinds_round_trip_and_their_statistics(kind):
     norm = AlphaNormalizer.fit(alpha, kind=kind)
     y = norm.normalize(alpha)
     np.testing.assert_allclose(norm.denormalize(y), alpha, rtol=1e-12, atol=1e-10)
-    if kind == "minmax":
-        np.testing.assert_allclose(y.min(0), -3) and np.testing.assert_allclose(y.max(0), 3)
-    elif kind == "standard":
-        np.testing.assert_allclose(y.mean(0), 0, atol=1e-12) and np.testing.assert_allclose(y.std(0), 1)
+    if kind == "minmax":  # each dimension spans [-3, 3] exactly, and the map is the affine one through its min and max
+        np.testing.assert_allclose(y.min(0), -3)
+        np.testing.assert_allclose(y.max(0), 3)
+        lo, hi = alpha.min(0), alpha.max(0)
+        np.testing.assert_allclose(y, 6 * (alpha - lo) / (hi - lo) - 3, rtol=1e-12, atol=1e-12)
+    elif kind == "standard":  # the z-score, computed here independently
+        np.testing.assert_allclose(y.mean(0), 0, atol=1e-12)
+        np.testing.assert_allclose(y.std(0), 1)
+        np.testing.assert_allclose(y, (alpha - alpha.mean(0)) / alpha.std(0), rtol=1e-10, atol=1e-10)
     else:  # one scale: centred, mean per-dimension variance 1, the spectrum's ratios kept
         np.testing.assert_allclose(y.mean(0), 0, atol=1e-12)
         assert np.mean(y.var(0)) == pytest.approx(1.0)
