@@ -62,3 +62,20 @@ def test_an_artifact_dir_reports_what_its_build_left_out(art, capsys, tmp_path):
     SpectralDataModule(d=4, batch_size=8, artifact_dir=copy).setup("fit")
     out = capsys.readouterr().out
     assert "/data/x.obj: no interior" in out and "1 left out" in out
+
+
+@pytest.mark.parametrize("kind", ["minmax", "standard", "global"])
+def test_the_datamodule_applies_the_normalisation_it_is_given(art, kind):
+    """train_alpha and val_alpha are α̂ of the requested kind, each computed here from the features."""
+    dm = SpectralDataModule(d=12, batch_size=8, artifact_dir=art.root, alpha_normalization=kind)
+    dm.setup("fit")
+    x, ho = art.features[:, :12], art.heldout_features[:, :12]
+    if kind == "minmax":
+        lo, scale = x.min(0), (x.max(0) - x.min(0)) / 6
+        centre = lo + 3 * scale
+    else:
+        centre = x.mean(0)
+        scale = x.std(0) if kind == "standard" else np.full(12, np.sqrt(np.mean(x.var(0))))
+    np.testing.assert_allclose(dm.train_alpha.numpy(), (x - centre) / scale, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(dm.val_alpha.numpy(), (ho - centre) / scale, rtol=1e-5, atol=1e-5)
+    assert dm.sigma_data == pytest.approx(float(((x - centre) / scale).std(ddof=1)), rel=1e-5)  # torch.std: n − 1

@@ -93,10 +93,20 @@ def test_device_batches_cover_each_epoch():
 
 
 def test_dataloader_path_matches(art):
-    dm = SpectralDataModule(d=12, batch_size=16, artifact_dir=art.root, on_device=False)
-    dm.setup("fit")
-    batch = next(iter(dm.train_dataloader()))
-    assert isinstance(batch, list) and batch[0].shape == (16, 12)
+    """The DataLoader path serves the same normalised rows as the on-device path: one epoch of each
+    is the 48 training rows (drop_last: 3 batches of 16), each row min-max normalised with the
+    statistics computed here from the artifact's features."""
+    feats = art.features[:, :12]
+    lo, hi = feats.min(0), feats.max(0)
+    want = np.sort((6 * (feats - lo) / (hi - lo) - 3).astype(np.float32), axis=0)
+    for on_device in (False, True):
+        dm = SpectralDataModule(d=12, batch_size=16, artifact_dir=art.root, on_device=on_device)
+        dm.setup("fit")
+        batches = [b[0] if isinstance(b, (list, tuple)) else b for b in dm.train_dataloader()][:3]
+        assert [tuple(b.shape) for b in batches] == [(16, 12)] * 3
+        epoch = torch.cat(batches).numpy()
+        assert len({r.tobytes() for r in epoch}) == 48  # every row once
+        np.testing.assert_allclose(np.sort(epoch, axis=0), want, rtol=1e-5, atol=1e-5)
 
 
 def _det_loss(net, y, loss: SpoDifyLoss) -> float:
