@@ -11,13 +11,43 @@ import pytest
 import torch
 
 from spodify.diffusion.generator import Generator
-from spodify.diffusion.sampling import autoguided, sample
 from spodify.testing import make_synthetic_artifact
 from spodify.training.run import train
 from tests.test_training import tiny_cfg
 
 torch.set_num_threads(1)
 warnings.filterwarnings("ignore", message=".*(LeafSpec|smaller than the logging interval|weights_only).*")
+
+def _reference_sample(net, guide, w: float, lo: float, hi: float, z: torch.Tensor, num_steps: int, sigma_min: float,
+                      sigma_max: float, rho: float) -> torch.Tensor:
+    """EDM's deterministic Heun sampler (Karras et al. 2022, Algorithm 1) on the autoguided denoiser
+    D = D_guide + w (D_net − D_guide) for lo ≤ σ ≤ hi (D_net elsewhere), written out here from the
+    papers, not through spodify.diffusion.sampling: float64 state, networks called in float32."""
+    t = [(sigma_max ** (1 / rho) + i / (num_steps - 1) * (sigma_min ** (1 / rho) - sigma_max ** (1 / rho))) ** rho
+         for i in range(num_steps)] + [0.0]
+
+    def D(x: torch.Tensor, sigma: float) -> torch.Tensor:
+        s = torch.full((x.shape[0],), sigma, dtype=torch.float32)
+        d_net = net(x.float(), s).double()
+        if not lo <= sigma <= hi:
+            return d_net
+        d_guide = guide(x.float(), s).double()
+        return d_guide + w * (d_net - d_guide)
+
+    x = z.double() * t[0]
+    with torch.no_grad():
+        for i in range(num_steps):
+            d = (x - D(x, t[i])) / t[i]
+            x_next = x + (t[i + 1] - t[i]) * d
+            if t[i + 1] > 0:
+                x_next = x + (t[i + 1] - t[i]) * 0.5 * (d + (x_next - D(x_next, t[i + 1])) / t[i + 1])
+            x = x_next
+    return x
+
+
+def _schedule(gen) -> dict:
+    return {k: float(gen.sampler[k]) for k in ("sigma_min", "sigma_max", "rho")}
+
 
 GUIDE = {"guide.enabled": True, "guide.weight": 2.0, "guide.model.width": 16, "guide.model.depth": 1, "guide.model.emb_dim": 8}
 
@@ -80,16 +110,32 @@ def test_the_generator_samples_with_the_runs_guidance(guided_run):
     sd = _state(guided_run)["state_dict"]
     torch.testing.assert_close(gen.guide.model.out.weight, sd["guide_ema.model.out.weight"])
     z = torch.randn(4, gen.d, generator=torch.Generator().manual_seed(0))
-    expected = sample(autoguided(gen.net, gen.guide, 2.0, 0.0, 1.0), z, num_steps=8)
-    np.testing.assert_allclose(gen.sample_alpha(z, num_steps=8), gen.normalizer.denormalize(expected.numpy()))
+    expected = _reference_sample(gen.net, gen.guide, 2.0, 0.0, 1.0, z, 8, **_schedule(gen))
+    np.testing.assert_allclose(gen.sample_alpha(z, num_steps=8), gen.normalizer.denormalize(expected.numpy()), rtol=1e-6, atol=1e-9)
     # guidance=1 is the main network alone; other weights give other samples
-    alone = gen.normalizer.denormalize(sample(gen.net, z, num_steps=8).numpy())
-    np.testing.assert_array_equal(gen.sample_alpha(z, num_steps=8, guidance=1.0), alone)
+    alone = gen.normalizer.denormalize(_reference_sample(gen.net, gen.guide, 1.0, 0.0, 1.0, z, 8, **_schedule(gen)).numpy())
+    np.testing.assert_allclose(gen.sample_alpha(z, num_steps=8, guidance=1.0), alone, rtol=1e-6, atol=1e-9)
     assert not np.allclose(gen.sample_alpha(z, num_steps=8), alone)
     # inversion uses the same denoiser as sampling, so the round trip closes at the run's weight too
     a = gen.sample_alpha(z, num_steps=32)
     back = gen.sample_alpha(gen.invert_alpha(a, num_steps=32).float(), num_steps=32)
     assert np.abs(back - a).max() < 0.05 * np.abs(a).max()
+
+
+def test_the_guide_is_preconditioned_with_the_data_sigma(art, guided_run):
+    """σ_data of both networks (and their EMAs) is the std of the training α̂, computed here from the
+    artifact's features (min–max to [-3, 3], torch's n − 1 std), in the module and the generator."""
+    from spodify.training.module import load_module
+
+    x = art.features[:, :12]
+    y = 6 * (x - x.min(0)) / (x.max(0) - x.min(0)) - 3
+    want = float(y.astype(np.float32).astype(np.float64).std(ddof=1))
+    ckpt = guided_run / "checkpoints" / "last.ckpt"
+    gen = Generator.from_checkpoint(ckpt, device="cpu")
+    module = load_module(ckpt)
+    for name, net in (("gen.net", gen.net), ("gen.guide", gen.guide), ("net", module.net), ("net_ema", module.net_ema),
+                      ("guide", module.guide), ("guide_ema", module.guide_ema)):
+        assert float(net.sigma_data) == pytest.approx(want, rel=1e-6), name
 
 
 def test_the_guidance_interval_comes_from_the_run_and_can_be_overridden(guided_run):
@@ -99,9 +145,9 @@ def test_the_guidance_interval_comes_from_the_run_and_can_be_overridden(guided_r
     default = gen.sample_alpha(z, num_steps=8)
     gen.set_guidance(None, [0.0, 0.5])
     assert gen.guidance == 2.0 and gen.guidance_interval == (0.0, 0.5)
-    expected = sample(autoguided(gen.net, gen.guide, 2.0, 0.0, 0.5), z, num_steps=8)
+    expected = _reference_sample(gen.net, gen.guide, 2.0, 0.0, 0.5, z, 8, **_schedule(gen))
     low = gen.sample_alpha(z, num_steps=8)
-    np.testing.assert_allclose(low, gen.normalizer.denormalize(expected.numpy()))
+    np.testing.assert_allclose(low, gen.normalizer.denormalize(expected.numpy()), rtol=1e-6, atol=1e-9)
     assert not np.allclose(low, default)
     with pytest.raises(ValueError, match="interval"):
         gen.set_guidance(None, [1.0, 0.5])

@@ -395,17 +395,25 @@ def test_kept_snapshots_average_into_a_power_profile_run(art, tmp_path):
 
     run = tmp_path / "run"
     train(tiny_cfg(art.root, **{"trainer.max_steps": 20, "trainer.val_check_interval": 1000, "checkpoint_every_n_steps": 5,
-                                "keep_checkpoints": True, "ema.gamma": None, "ema.decay": 0.5, "ema.warmup": False}), run_dir=run)
+                                "keep_checkpoints": True, "ema.gamma": None, "ema.decay": 0.5, "ema.warmup": False,
+                                "guide.enabled": True, "guide.model.width": 16, "guide.model.depth": 1, "guide.model.emb_dim": 8}),
+          run_dir=run)
     paths = snapshot_paths(run)
     assert [p.name for p in paths] == [f"step_{s:06d}.ckpt" for s in (5, 10, 15, 20)]
     snaps = [torch.load(p, map_location="cpu", weights_only=False)["state_dict"] for p in paths]
     for gamma in (0.0, 2.0):
         out = write_averaged_run(run, gamma, tmp_path / f"g{gamma}")
         got = torch.load(out / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
-        w = snapshot_weights([5, 10, 15, 20], gamma)
-        for k in (k for k in snaps[-1] if k.startswith("net_ema.")):
-            torch.testing.assert_close(got["state_dict"][k], sum(float(wi) * s[k] for wi, s in zip(w, snaps)), msg=k)
-            torch.testing.assert_close(got["state_dict"][k.replace("net_ema.", "net.")], snaps[-1][k.replace("net_ema.", "net.")])
+        # the weights (s_i^(γ+1) − s_{i−1}^(γ+1)) / s_n^(γ+1), written out here: γ = 0 the plain mean, γ = 2 (1, 7, 19, 37) / 64
+        w = [0.25] * 4 if gamma == 0.0 else [1 / 64, 7 / 64, 19 / 64, 37 / 64]
+        for ema, raw in (("net_ema.", "net."), ("guide_ema.", "guide.")):  # both EMA networks are averaged
+            keys = [k for k in snaps[-1] if k.startswith(ema)]
+            assert keys, ema
+            for k in keys:
+                want = sum(wi * s[k].double() for wi, s in zip(w, snaps)).float()
+                torch.testing.assert_close(got["state_dict"][k], want, msg=k)
+                torch.testing.assert_close(got["state_dict"][raw + k[len(ema):]], snaps[-1][raw + k[len(ema):]])  # raw: untouched
+            assert any(not torch.equal(got["state_dict"][k], snaps[-1][k]) for k in keys)  # the average is not the last snapshot
         assert got["spodify"]["posthoc_ema"]["steps"] == [5, 10, 15, 20]
         assert json.loads((out / "run.json").read_text())["posthoc_ema"]["gamma"] == gamma
     gen, _ = load_model(tmp_path / "g2.0" / "checkpoints" / "last.ckpt", device="cpu")
