@@ -242,3 +242,44 @@ def test_validation_means_come_from_the_named_sums():
     m._val_sums = torch.tensor([dict(loss=6.0, loss_alpha=4.0, loss_basis=2.0, count=3.0)[k] for k in VAL_SUMS], dtype=torch.float64)
     m.on_validation_epoch_end()
     assert logged == {"val/loss": 2.0, "val/loss_alpha": pytest.approx(4 / 3), "val/loss_basis": pytest.approx(2 / 3)}
+
+
+class _FixedError(torch.nn.Module):
+    """A 'denoiser' whose output is y + δ whatever the noise: the loss terms then follow from δ and σ alone."""
+
+    def __init__(self, y: torch.Tensor, delta: torch.Tensor, sigma_data: float) -> None:
+        super().__init__()
+        self.y, self.delta = y, delta
+        self.register_buffer("sigma_data", torch.tensor(sigma_data))
+
+    def forward(self, x: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+        return self.y + self.delta
+
+
+@pytest.mark.parametrize("basis_mode", ["closed_form", "materialize"])
+def test_the_basis_loss_weights_the_error_by_the_span_of_each_dimension(basis_mode):
+    """L_C = w ‖s ⊙ e‖² / ‖s‖² with s = (α_max − α_min)/6, the span, never α_min (module's loss, both modes):
+    checked against the DWT-coefficient error computed here, (denorm(D) − denorm(y)) V_dᵀ."""
+    from spodify.diffusion.edm import loss_weight
+    from spodify.diffusion.normalize import AlphaNormalizer
+
+    d = 6
+    lo = np.array([5.0, -2.0, 0.3, 10.0, -7.0, 1.0])
+    hi = lo + np.array([60.0, 6.0, 0.6, 0.06, 3.0, 12.0])  # spans far from the minima
+    module = _module(**{"loss.lambda": 1.0, "loss.basis_mode": basis_mode})
+    module.set_data_stats(AlphaNormalizer(lo, hi), 0.7, {})
+    g = torch.Generator().manual_seed(0)
+    V, _ = torch.linalg.qr(torch.randn(40, d, generator=g, dtype=torch.float64))
+    if basis_mode == "materialize":
+        module.V = V.float()
+    y = torch.rand(5, d, generator=g) * 6 - 3
+    delta = torch.randn(5, d, generator=g) * 0.1
+    terms = module._loss_fn()(_FixedError(y, delta, 0.7), y, V=module.V)
+    s = (hi - lo) / 6
+    denorm = lambda a: (a.double().numpy() + 3) * s + lo  # noqa: E731
+    coeff_error = (denorm(y + delta) - denorm(y)) @ V.numpy().T  # (5, m)
+    w = loss_weight(terms.sigma.double(), 0.7).flatten().numpy()
+    want = w * (coeff_error**2).sum(1) / (s**2).sum()
+    np.testing.assert_allclose(terms.loss_basis.double().numpy(), want, rtol=1e-4)
+    np.testing.assert_allclose(terms.loss.double().numpy(), want, rtol=1e-4)  # λ = 1
+    np.testing.assert_allclose(terms.loss_alpha.double().numpy(), w * (delta.double().numpy() ** 2).mean(1), rtol=1e-4)
