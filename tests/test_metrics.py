@@ -191,6 +191,36 @@ def test_nna_fifty_percent_hand_built():
     assert res["cov_cd"] == 75.0
 
 
+def _nna_by_hand(points_s: np.ndarray, points_r: np.ndarray) -> tuple[float, float]:
+    """(% of references whose nearest other point is a reference, % of samples whose nearest other is a sample),
+    by a plain loop over 1-D points (|a − b| distances)."""
+    allp = [(x, "r") for x in points_r] + [(x, "s") for x in points_s]
+    hits = {"r": [], "s": []}
+    for i, (x, lab) in enumerate(allp):
+        j = min((k for k in range(len(allp)) if k != i), key=lambda k: abs(allp[k][0] - x))
+        hits[lab].append(allp[j][1] == lab)
+    return 100.0 * np.mean(hits["r"]), 100.0 * np.mean(hits["s"])
+
+
+def test_nna_per_set_accuracies_are_each_over_their_own_set():
+    """An asymmetric case: references 0 and 10, samples 0.5, 0.6, 9.5. Both references' nearest
+    neighbours are samples (0 % of references right); samples 0.5 and 0.6 find each other, 9.5 finds
+    reference 10 (2 of 3 samples right); overall 2 of 5."""
+    S, R = np.array([0.5, 0.6, 9.5]), np.array([0.0, 10.0])
+    dist = lambda a, b: np.abs(a[:, None] - b[None, :])  # noqa: E731
+    res = one_nn_accuracy(dist(S, S), dist(S, R), dist(R, R))
+    assert res["acc_ref"] == 0.0
+    assert res["acc_sample"] == pytest.approx(200 / 3)
+    assert res["acc"] == pytest.approx(40.0)
+    assert (res["acc_ref"], res["acc_sample"]) == pytest.approx(_nna_by_hand(S, R))
+    rng = np.random.default_rng(3)  # and on random sets of unequal size, against the loop
+    for n, m in ((5, 9), (11, 4)):
+        S, R = rng.random(n), rng.random(m) * 1.5
+        res = one_nn_accuracy(dist(S, S), dist(S, R), dist(R, R))
+        assert (res["acc_ref"], res["acc_sample"]) == pytest.approx(_nna_by_hand(S, R))
+        assert res["acc"] == pytest.approx((m * res["acc_ref"] + n * res["acc_sample"]) / (n + m))
+
+
 def test_nna_iid_sets_near_fifty_percent():
     rng = np.random.default_rng(6)
     base = rng.random((48, 3))
@@ -342,6 +372,18 @@ def test_mesh_quality_sphere_boxes_open_box():
     # failed decodes are counted, not fatal
     q2 = mesh_quality([sphere, None])
     assert q2["n_empty"] == 1 and q2["components"] == [1, 0] and q2["watertight"] == 50.0
+
+
+def test_an_empty_decode_counts_against_the_single_component_share():
+    """A failed decode (None, or a mesh without faces) is a sample that is not one piece: 1 single of 4
+    shapes is 25 %, not 1 of 2 decoded (50 %); the mean component count includes its 0."""
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    two = trimesh.util.concatenate([sphere, sphere.copy().apply_translation((5, 0, 0))])
+    q = mesh_quality([sphere, None, two, trimesh.Trimesh()])
+    assert q["n_empty"] == 2 and q["components"] == [1, 0, 2, 0]
+    assert q["single_component"] == 25.0
+    assert q["mean_components"] == 0.75
+    assert q["watertight"] == 50.0
 
 
 # ----------------------------------------------------------------------------- point clouds
