@@ -174,6 +174,36 @@ BAD_TRAIN = [
 ]
 
 
+# Bounds at equality: each open bound refused exactly at its edge, each closed one accepted there.
+AT_THE_EDGE_REFUSED = [
+    (["sampler.sigma_min=0.5", "sampler.sigma_max=0.5"], "sampler.sigma_max=0.5 must exceed sampler.sigma_min=0.5"),
+    (["ema.decay=1.0"], "ema.decay=1.0 is outside the allowed range [0.0, 1.0)"),
+    (["model.dropout=1.0"], "model.dropout=1.0 is outside"),
+    (["optim.lr=0.0"], "optim.lr=0.0 is outside"),
+    (["sampler.rho=0.0"], "sampler.rho=0.0 is outside"),
+    (["loss.P_std=0.0"], "loss.P_std=0.0 is outside"),
+    (["guide.sigma_lo=1.0000001", "guide.sigma_hi=1.0"], "guide.sigma_lo=1.0000001 must not exceed guide.sigma_hi=1.0"),
+]
+AT_THE_EDGE_ACCEPTED = [
+    ["sampler.sigma_min=0.5", "sampler.sigma_max=0.5000001"],
+    ["loss.lambda=0.0"], ["loss.lambda=1.0"], ["ema.decay=0.0"], ["model.dropout=0.0"], ["ema.gamma=0.0"],
+    ["guide.sigma_lo=1.0", "guide.sigma_hi=1.0"], ["sampler.S_churn=0.0"], ["optim.weight_decay=0.0"],
+]
+
+
+@pytest.mark.parametrize("overrides, message", AT_THE_EDGE_REFUSED, ids=[" ".join(o) for o, _ in AT_THE_EDGE_REFUSED])
+def test_an_open_bound_is_refused_at_equality(overrides, message):
+    with pytest.raises(ConfigError) as err:
+        validate_config(_compose("train", *overrides), "train")
+    assert message in str(err.value)
+    assert str(err.value).count("\n") == 1  # exactly this one problem
+
+
+@pytest.mark.parametrize("overrides", AT_THE_EDGE_ACCEPTED, ids=[" ".join(o) for o in AT_THE_EDGE_ACCEPTED])
+def test_a_closed_bound_is_accepted_at_equality(overrides):
+    validate_config(_compose("train", *overrides), "train")
+
+
 @pytest.mark.parametrize("overrides, message", BAD_TRAIN, ids=[o[0] for o, _ in BAD_TRAIN])
 def test_bad_train_settings_are_named(overrides, message):
     with pytest.raises(ConfigError) as err:
