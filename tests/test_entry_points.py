@@ -124,6 +124,35 @@ def test_train_sweep_writes_runs(sweep):
         assert info["d"] == d and info["global_step"] == 30 and Path(info["checkpoint"]).exists()
 
 
+def _cov_nna_by_hand(run_dir: Path, n_points: int, normalization: str, max_references: int) -> tuple[float, float, float, float]:
+    """COV and 1-NNA (overall, references, samples; %) recomputed from the samples evaluate.py wrote and the
+    run's held-out references: the protocol's point clouds, Chamfer by brute force in numpy, plain loops."""
+    from spodify.encoder.artifact import SpectralArtifact
+    from spodify.pipeline.evaluate import EvaluateConfig, _source_meshes, pointclouds
+
+    info = json.loads((run_dir / "run.json").read_text())
+    art = SpectralArtifact.load(info["artifact_dir"])
+    refs = _source_meshes(art.meta, art.reference_ids[:max_references], "references")
+    samples = [trimesh.load(p, force="mesh") for p in sorted((run_dir / "samples").glob("sample_*.obj"))]
+    seed = EvaluateConfig().seed
+    S, _ = pointclouds(samples, n_points, seed, normalization, "samples")
+    R, _ = pointclouds(refs, n_points, seed + 1_000_003, normalization, "references")
+
+    def cd(a: np.ndarray, b: np.ndarray) -> float:
+        d2 = ((a.astype(np.float64)[:, None] - b.astype(np.float64)[None]) ** 2).sum(-1)
+        return float(d2.min(1).mean() + d2.min(0).mean())
+
+    clouds = [(c, "r") for c in R] + [(c, "s") for c in S]
+    D = np.array([[cd(a, b) for b, _ in clouds] for a, _ in clouds])
+    covered = {int(np.argmin(D[len(R) + i, : len(R)])) for i in range(len(S))}
+    right = {"r": [], "s": []}
+    for i, (_, lab) in enumerate(clouds):
+        j = min((k for k in range(len(clouds)) if k != i), key=lambda k: D[i, k])
+        right[lab].append(clouds[j][1] == lab)
+    acc = lambda xs: 100.0 * sum(xs) / len(xs)  # noqa: E731
+    return 100.0 * len(covered) / len(R), acc(right["r"] + right["s"]), acc(right["r"]), acc(right["s"])
+
+
 def test_evaluate_run_dir_max_references_unit_sphere(sweep):
     run_dir = sweep / "d4"
     p = run("evaluate.py", f"run_dir={run_dir}", "n_points=256", "device=cpu", "max_references=2", "novelty_train=4",
@@ -132,7 +161,9 @@ def test_evaluate_run_dir_max_references_unit_sphere(sweep):
     m = json.loads((run_dir / "eval" / "metrics.json").read_text())
     assert m["num_references"] == 2 and m["num_samples"] == 2 and m["d"] == 4
     assert m["protocol"]["normalization"] == "unit_sphere" and m["protocol"]["n_points"] == 256
-    assert m["cov_cd"] in (50.0, 100.0) and m["nna_cd"] in (0.0, 25.0, 50.0, 75.0, 100.0)  # 2 vs 2 shapes
+    cov, nna, nna_ref, nna_sample = _cov_nna_by_hand(run_dir, n_points=256, normalization="unit_sphere", max_references=2)
+    assert m["cov_cd"] == cov and m["nna_cd"] == nna  # recomputed here from the written meshes
+    assert (m["nna_cd_acc_ref"], m["nna_cd_acc_sample"]) == (nna_ref, nna_sample)
     assert m["mmd_cd"] > 0 and np.isfinite(m["novelty_median"])
     eff = (run_dir / "eval" / "efficiency.md").read_text().splitlines()
     assert len(eff) == 3 and "representation_dim" in eff[0] and eff[2].startswith("| 4 |")

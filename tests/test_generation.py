@@ -119,9 +119,11 @@ def test_samples_are_denormalised_alpha(run):
 
     x = sample(gen.net, z, num_steps=8).numpy()
     np.testing.assert_allclose(alpha, (x + 3) / 6 * (gen.normalizer.alpha_max - gen.normalizer.alpha_min) + gen.normalizer.alpha_min)
-    # Rough sanity: samples live on the scale of the training α.
-    span = art.features[:, :8].max(0) - art.features[:, :8].min(0)
-    assert np.all(np.abs(alpha - art.features[:, :8].mean(0)) < 5 * span)
+    # The statistics are the training rows' own minimum and maximum (computed here), so α̂ = ±3 maps to them.
+    np.testing.assert_array_equal(gen.normalizer.alpha_min, art.features[:, :8].min(0))
+    np.testing.assert_array_equal(gen.normalizer.alpha_max, art.features[:, :8].max(0))
+    extremes = np.stack([art.features[:, :8].min(0), art.features[:, :8].max(0)])
+    np.testing.assert_allclose(gen.normalizer.denormalize(np.array([[-3.0] * 8, [3.0] * 8])), extremes, rtol=1e-12, atol=1e-12)
 
 
 def test_interpolate_alpha_and_latent(run, tmp_path):
@@ -216,8 +218,16 @@ def test_baseline_generator_from_a_run(run, tmp_path, kind):
     nearest = np.abs(alpha[:, None, :] - train[None]).max(axis=2).min(axis=1)
     if kind == "oracle":  # every sample is a training row
         np.testing.assert_allclose(nearest, 0.0, atol=1e-12)
-    else:  # fresh draws, none a training row, on the training rows' scale
-        assert nearest.min() > 1e-6 and np.all(np.abs(alpha.mean(0) - train.mean(0)) < 3 * train.std(0))
+    else:  # fresh draws of the Gaussian fitted to the training rows, none a training row
+        from spodify.baselines import baseline_alpha
+
+        assert nearest.min() > 1e-6
+        np.testing.assert_array_equal(alpha, baseline_alpha("gaussian", train, 6, seed=0))  # the run's rows and the seed
+        many = baseline_alpha("gaussian", train, 20_000, seed=1)  # and that Gaussian has the rows' mean and covariance
+        cov = np.cov(train, rowvar=False)
+        sd = np.sqrt(np.diag(cov))
+        assert np.all(np.abs(many.mean(0) - train.mean(0)) < 5 * sd / np.sqrt(len(many)))  # 5 standard errors
+        np.testing.assert_allclose(np.cov(many, rowvar=False) / np.outer(sd, sd), cov / np.outer(sd, sd), atol=0.05)
     assert res["num_valid"] == sum(1 for m in res["meshes"] if m)
     with pytest.raises(ValueError, match="mode=sample"):
         run_generate(gen_cfg(run["run_dir"], baseline=kind, mode="interpolate"))

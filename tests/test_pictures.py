@@ -127,7 +127,7 @@ def test_write_artifact_pictures(artifact, tmp_path):
         write_artifact_pictures(artifact, tmp_path, which=["spectrum"])
 
 
-def test_diffusion_map_picture_from_selection_json(artifact, tmp_path):
+def test_diffusion_map_picture_from_selection_json(artifact, tmp_path, monkeypatch):
     rng = np.random.default_rng(0)
     Z = rng.normal(size=(9, 3))
     rec = {"embedding": Z.tolist(), "labels": [0, 0, 0, 1, 1, 1, 2, 2, 2], "representative_index": [0, 4, 8], "eigenvalues": [0.9, 0.5, 0.1]}
@@ -139,9 +139,30 @@ def test_diffusion_map_picture_from_selection_json(artifact, tmp_path):
         sel.unlink()
     assert out == {"diffusion_map": tmp_path / "diffusion_map.png"}
     _png(out["diffusion_map"])
-    # also directly, with one coordinate only
+    # what is drawn: every candidate at (ψ1, ψ2), one colour per cluster, the representatives as the stars
+    figures = _drawn_figures(monkeypatch)
+    p = plot_diffusion_map(Z, np.array(rec["labels"]), [0, 4, 8], tmp_path / "two.png")
+    _png(p)
+    points, stars = figures[-1].axes[0].collections[:2]
+    np.testing.assert_allclose(points.get_offsets(), Z[:, :2])
+    np.testing.assert_allclose(stars.get_offsets(), Z[[0, 4, 8], :2])
+    colours = [tuple(c) for c in points.get_facecolors()]
+    assert [len({colours[i] for i in range(k, k + 3)}) for k in (0, 3, 6)] == [1, 1, 1]  # one colour per cluster …
+    assert len({colours[0], colours[3], colours[6]}) == 3  # … and a different one for each
+    # with one coordinate only: ψ1 against 0
     p = plot_diffusion_map(Z[:, :1], np.array(rec["labels"]), [0, 4, 8], tmp_path / "one.png")
     _png(p)
+    np.testing.assert_allclose(figures[-1].axes[0].collections[0].get_offsets(), np.c_[Z[:, 0], np.zeros(9)])
+
+
+def _drawn_figures(monkeypatch) -> list:
+    """The figures spodify.viz.pictures draws from now on (their artists stay inspectable after saving)."""
+    import spodify.viz.pictures as pictures
+
+    drawn: list = []
+    real = pictures.new_figure
+    monkeypatch.setattr(pictures, "new_figure", lambda *a, **k: drawn.append(real(*a, **k)) or drawn[-1])
+    return drawn
 
 
 def test_tsne_rows_keep_every_fit_row_and_subsample_the_projected(artifact):
