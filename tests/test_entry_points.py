@@ -133,7 +133,8 @@ def _cov_nna_by_hand(run_dir: Path, n_points: int, normalization: str, max_refer
     info = json.loads((run_dir / "run.json").read_text())
     art = SpectralArtifact.load(info["artifact_dir"])
     refs = _source_meshes(art.meta, art.reference_ids[:max_references], "references")
-    samples = [trimesh.load(p, force="mesh") for p in sorted((run_dir / "samples").glob("sample_*.obj"))]
+    files = json.loads((run_dir / "samples" / "generation.json").read_text())["meshes"][:len(refs)]  # n = references
+    samples = [trimesh.load(run_dir / "samples" / f, force="mesh", process=False) if f else None for f in files]
     seed = EvaluateConfig().seed
     S, _ = pointclouds(samples, n_points, seed, normalization, "samples")
     R, _ = pointclouds(refs, n_points, seed + 1_000_003, normalization, "references")
