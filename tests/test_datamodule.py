@@ -59,6 +59,9 @@ def test_an_artifact_dir_reports_what_its_build_left_out(art, capsys, tmp_path):
     meta = json.loads((copy / "meta.json").read_text())
     meta["failures"] = [{"id": "x", "source": "/data/x.obj", "reason": "no interior"}]
     (copy / "meta.json").write_text(json.dumps(meta))
+    from spodify.encoder.artifact import artifact_content_hash
+
+    (copy / "content_hash.txt").write_text(artifact_content_hash(copy))  # as if its build had recorded the failure
     SpectralDataModule(d=4, batch_size=8, artifact_dir=copy).setup("fit")
     out = capsys.readouterr().out
     assert "/data/x.obj: no interior" in out and "1 left out" in out
