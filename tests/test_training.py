@@ -93,10 +93,20 @@ def test_device_batches_cover_each_epoch():
 
 
 def test_dataloader_path_matches(art):
-    dm = SpectralDataModule(d=12, batch_size=16, artifact_dir=art.root, on_device=False)
-    dm.setup("fit")
-    batch = next(iter(dm.train_dataloader()))
-    assert isinstance(batch, list) and batch[0].shape == (16, 12)
+    """The DataLoader path serves the same normalised rows as the on-device path: one epoch of each
+    is the 48 training rows (drop_last: 3 batches of 16), each row min-max normalised with the
+    statistics computed here from the artifact's features."""
+    feats = art.features[:, :12]
+    lo, hi = feats.min(0), feats.max(0)
+    want = np.sort((6 * (feats - lo) / (hi - lo) - 3).astype(np.float32), axis=0)
+    for on_device in (False, True):
+        dm = SpectralDataModule(d=12, batch_size=16, artifact_dir=art.root, on_device=on_device)
+        dm.setup("fit")
+        batches = [b[0] if isinstance(b, (list, tuple)) else b for b in dm.train_dataloader()][:3]
+        assert [tuple(b.shape) for b in batches] == [(16, 12)] * 3
+        epoch = torch.cat(batches).numpy()
+        assert len({r.tobytes() for r in epoch}) == 48  # every row once
+        np.testing.assert_allclose(np.sort(epoch, axis=0), want, rtol=1e-5, atol=1e-5)
 
 
 def _det_loss(net, y, loss: SpoDifyLoss) -> float:
@@ -385,17 +395,25 @@ def test_kept_snapshots_average_into_a_power_profile_run(art, tmp_path):
 
     run = tmp_path / "run"
     train(tiny_cfg(art.root, **{"trainer.max_steps": 20, "trainer.val_check_interval": 1000, "checkpoint_every_n_steps": 5,
-                                "keep_checkpoints": True, "ema.gamma": None, "ema.decay": 0.5, "ema.warmup": False}), run_dir=run)
+                                "keep_checkpoints": True, "ema.gamma": None, "ema.decay": 0.5, "ema.warmup": False,
+                                "guide.enabled": True, "guide.model.width": 16, "guide.model.depth": 1, "guide.model.emb_dim": 8}),
+          run_dir=run)
     paths = snapshot_paths(run)
     assert [p.name for p in paths] == [f"step_{s:06d}.ckpt" for s in (5, 10, 15, 20)]
     snaps = [torch.load(p, map_location="cpu", weights_only=False)["state_dict"] for p in paths]
     for gamma in (0.0, 2.0):
         out = write_averaged_run(run, gamma, tmp_path / f"g{gamma}")
         got = torch.load(out / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
-        w = snapshot_weights([5, 10, 15, 20], gamma)
-        for k in (k for k in snaps[-1] if k.startswith("net_ema.")):
-            torch.testing.assert_close(got["state_dict"][k], sum(float(wi) * s[k] for wi, s in zip(w, snaps)), msg=k)
-            torch.testing.assert_close(got["state_dict"][k.replace("net_ema.", "net.")], snaps[-1][k.replace("net_ema.", "net.")])
+        # the weights (s_i^(γ+1) − s_{i−1}^(γ+1)) / s_n^(γ+1), written out here: γ = 0 the plain mean, γ = 2 (1, 7, 19, 37) / 64
+        w = [0.25] * 4 if gamma == 0.0 else [1 / 64, 7 / 64, 19 / 64, 37 / 64]
+        for ema, raw in (("net_ema.", "net."), ("guide_ema.", "guide.")):  # both EMA networks are averaged
+            keys = [k for k in snaps[-1] if k.startswith(ema)]
+            assert keys, ema
+            for k in keys:
+                want = sum(wi * s[k].double() for wi, s in zip(w, snaps)).float()
+                torch.testing.assert_close(got["state_dict"][k], want, msg=k)
+                torch.testing.assert_close(got["state_dict"][raw + k[len(ema):]], snaps[-1][raw + k[len(ema):]])  # raw: untouched
+            assert any(not torch.equal(got["state_dict"][k], snaps[-1][k]) for k in keys)  # the average is not the last snapshot
         assert got["spodify"]["posthoc_ema"]["steps"] == [5, 10, 15, 20]
         assert json.loads((out / "run.json").read_text())["posthoc_ema"]["gamma"] == gamma
     gen, _ = load_model(tmp_path / "g2.0" / "checkpoints" / "last.ckpt", device="cpu")

@@ -30,6 +30,7 @@ from typing import Sequence
 
 import numpy as np
 import trimesh
+from filelock import FileLock
 from tqdm.auto import tqdm
 
 from spodify.config import as_dict, cfg_value, d_fit_problem, fit_count, training_candidates
@@ -136,9 +137,14 @@ def _rows_to_compute(sources: Sequence[ShapeSource], store: CoefficientStore, re
     todo: list[tuple[ShapeSource, str]] = []
     for src in tqdm(sources, desc="encode: index", disable=not progress or len(sources) < 2000, unit="shape"):
         key = store.key(src.fingerprint())
-        if store.has(key):
+        problem = store.row_problem(key)
+        if problem is None:
             report.keys[src.id] = key
             report.reused += 1
+            continue
+        if problem != "missing":  # truncated or damaged: encode it again
+            log.warning("re-encoding %s: its stored row is bad (%s)", src.label, problem)
+            todo.append((src, key))
         elif not retry_failures and src.path is not None and (rec := store.failure(key)) is not None:
             # files only: an embedded shape is cheap to retry, and a failure recorded by an
             # older spodify or manifold3d must not hide it forever
@@ -252,17 +258,17 @@ def cluster_fit_ids(
 
     Meshes are loaded from `list_sources(data_cfg)` (only for clouds not yet cached); clouds
     and the Chamfer matrix are cached under `cache_dir` (default `<store.root>/selection`).
-    Optional config keys `data.select_points` (P), `data.select_eigenpairs` (k) and
-    `data.select_bandwidth` (a number, "knn" or "median") are read when present; the keyword
-    arguments win. With `art_dir`, writes `selection.json` and `diffusion_map.png` there, and
+    `data.select_points` (P), `data.select_eigenpairs` (k) and `data.select_bandwidth` (a number,
+    "knn" or "median") set the selection (a config without them, selection's defaults); the
+    keyword arguments win, and the artifact key (`artifact_dir_for`) covers the config's three. With `art_dir`, writes `selection.json` and `diffusion_map.png` there, and
     returns the ids of an existing `selection.json` whose inputs match without recomputing.
     """
     from spodify import selection
 
     n, seed = fit_count(data_cfg, len(candidates)), int(data_cfg.seed)
-    n_points = int(n_points or cfg_value(data_cfg, "select_points", selection.DEFAULT_POINTS))
-    n_eigenpairs = int(n_eigenpairs or cfg_value(data_cfg, "select_eigenpairs", selection.DEFAULT_EIGENPAIRS))
-    epsilon = epsilon if epsilon is not None else cfg_value(data_cfg, "select_bandwidth", "knn")
+    n_points = int(n_points or cfg_value(data_cfg, "select_points", SELECTION_KEY_DEFAULTS["select_points"]))
+    n_eigenpairs = int(n_eigenpairs or cfg_value(data_cfg, "select_eigenpairs", SELECTION_KEY_DEFAULTS["select_eigenpairs"]))
+    epsilon = epsilon if epsilon is not None else cfg_value(data_cfg, "select_bandwidth", SELECTION_KEY_DEFAULTS["select_bandwidth"])
     if not 1 <= n <= len(candidates):
         raise ValueError(f"data.select=cluster needs 1 <= data.select_n <= {len(candidates)} (got {data_cfg.select_n})")
     cand_keys = [keys[c] for c in candidates]
@@ -369,9 +375,24 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
         "test": [report.keys[i] for i in test],
     })
     if artifact_is_complete(art_dir):
+        log.info("artifact %s: reused", art_dir)
         return art_dir
-    art_dir.mkdir(parents=True, exist_ok=True)
+    art_dir.parent.mkdir(parents=True, exist_ok=True)
+    # One builder per artifact: another process building the same one holds the lock; when it is
+    # released, the artifact is complete and reused (or a killed builder's partial files are rebuilt).
+    with FileLock(art_dir.parent / f".{art_dir.name}.lock"):
+        if artifact_is_complete(art_dir):
+            log.info("artifact %s: reused (built by another process meanwhile)", art_dir)
+            return art_dir
+        _build_artifact(art_dir, data_cfg, encoder_cfg, store, report, ok, candidates, heldout, progress, lazy)
+    log.info("artifact %s: built", art_dir)
+    return art_dir
 
+
+def _build_artifact(art_dir: Path, data_cfg, encoder_cfg, store: CoefficientStore, report: EncodeReport, ok: list[str],
+                    candidates: list[str], heldout: list[str], progress: bool, lazy) -> None:
+    """Select the fit shapes, fit the basis, project the rest, write the artifact and its reports into art_dir."""
+    art_dir.mkdir(parents=True, exist_ok=True)
     fit_ids = select_fit_ids(candidates, data_cfg, store, report.keys, art_dir)
     chosen = set(fit_ids)
     split_of = {"fit": fit_ids, "projected": [c for c in candidates if c not in chosen], "validation": validation, "test": test}
@@ -390,7 +411,29 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
     meta["created"], meta["versions"] = datetime.now(timezone.utc).isoformat(timespec="seconds"), _library_versions()
     artifact = save_artifact(art_dir, basis, fit_ids, meta, splits)
     _write_reports(artifact, X, encoder_cfg, report, progress)
-    return art_dir
+
+
+# The cluster selection's settings in the artifact key, with the value a config without them means
+# (spodify.selection's defaults, which DataConfig's equal).
+SELECTION_KEY_DEFAULTS = {"select_points": 2048, "select_eigenpairs": 64, "select_bandwidth": "knn"}
+# Config fields the artifact key leaves out on purpose, each with why (tests/test_cache_keys.py fails on a
+# DataConfig / EncoderConfig field that is neither in the key nor here).
+ARTIFACT_KEY_IGNORES = {
+    "data.name": "in the directory name itself (<name>-R<res>-<hash>)",
+    "data.source": "chooses the shapes: their row keys (settings + file content) are in the key",
+    "data.family": "chooses the shapes: their row keys are in the key",
+    "data.num_shapes": "chooses the shapes: their row keys are in the key",
+    "data.root": "chooses the shapes: their row keys are in the key",
+    "data.categories": "chooses the shapes: their row keys are in the key",
+    "data.split": "chooses the shapes: their row keys are in the key",
+    "data.max_shapes": "chooses the shapes: their row keys are in the key",
+    "data.validation_fraction": "splits the shapes: the keys of each split are in the key",
+    "data.test_fraction": "splits the shapes: the keys of each split are in the key",
+    "encoder.workers": "how many processes encode, not what they compute",
+    "encoder.backend": "where encoding and the SVD run, not what they compute",
+    "encoder.scheduler": "where encoding and the SVD run, not what they compute",
+    "encoder.pictures": "PNGs written beside the artifact, not part of it",
+}
 
 
 def artifact_dir_for(cache_dir: Path, data_cfg, encoder_cfg, settings: dict, split_keys: dict[str, list[str]]) -> Path:
@@ -404,6 +447,7 @@ def artifact_dir_for(cache_dir: Path, data_cfg, encoder_cfg, settings: dict, spl
         # the resolved count: select_n=null and the number it stands for share an artifact
         "select": [data_cfg.select, fit_count(data_cfg, len(split_keys["candidates"])) if data_cfg.select != "all" else data_cfg.select_n,
                    data_cfg.seed],
+        "selection": [cfg_value(data_cfg, k, d) for k, d in SELECTION_KEY_DEFAULTS.items()],
         **{name: list(keys) for name, keys in sorted(split_keys.items())},
     }
     art_key = hashlib.sha256(json.dumps(base_key, sort_keys=True).encode()).hexdigest()[:12]
