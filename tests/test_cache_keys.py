@@ -40,9 +40,13 @@ def _other(value: Any, name: str) -> Any:
     raise TypeError(f"no other value for {name}={value!r}: extend _other")
 
 
+def _splits(candidates: list[str], validation: list[str], test: list[str]) -> dict[str, list[str]]:
+    return {"candidates": candidates, "validation": validation, "test": test}
+
+
 def _dir(data: DataConfig, enc: EncoderConfig) -> Path:
-    """The artifact directory for fixed rows (two candidates, one held out)."""
-    return artifact_dir_for(Path("/cache"), data, enc, encoder_settings(enc), ["k1", "k2"], ["k3"])
+    """The artifact directory for fixed rows (two candidates, one validation, one test row)."""
+    return artifact_dir_for(Path("/cache"), data, enc, encoder_settings(enc), _splits(["k1", "k2"], ["k3"], ["k4"]))
 
 
 @pytest.mark.parametrize("group,schema", [("data", DataConfig), ("encoder", EncoderConfig)])
@@ -70,9 +74,10 @@ def test_the_declared_irrelevant_fields_exist():
 def test_the_key_covers_the_rows_of_each_split():
     data, enc = DataConfig(), EncoderConfig()
     s = encoder_settings(enc)
-    base = artifact_dir_for(Path("/c"), data, enc, s, ["k1", "k2"], ["k3"])
-    assert artifact_dir_for(Path("/c"), data, enc, s, ["k1"], ["k2", "k3"]) != base  # same rows, another split
-    assert artifact_dir_for(Path("/c"), data, enc, s, ["k1", "k2"], ["k4"]) != base
+    base = artifact_dir_for(Path("/c"), data, enc, s, _splits(["k1", "k2"], ["k3"], ["k4"]))
+    assert artifact_dir_for(Path("/c"), data, enc, s, _splits(["k1"], ["k2", "k3"], ["k4"])) != base  # same rows, another split
+    assert artifact_dir_for(Path("/c"), data, enc, s, _splits(["k1", "k2"], ["k4"], ["k3"])) != base  # validation ↔ test
+    assert artifact_dir_for(Path("/c"), data, enc, s, _splits(["k1", "k2"], ["k3"], ["k5"])) != base
 
 
 def test_selection_defaults_agree_with_spodify_selection():

@@ -384,14 +384,15 @@ def _prepare_artifact(data_cfg, encoder_cfg, cache_dir: Path, progress: bool, la
         if artifact_is_complete(art_dir):
             log.info("artifact %s: reused (built by another process meanwhile)", art_dir)
             return art_dir
-        _build_artifact(art_dir, data_cfg, encoder_cfg, store, report, ok, candidates, heldout, progress, lazy)
+        _build_artifact(art_dir, data_cfg, encoder_cfg, store, report, ok, candidates, validation, test, progress, lazy)
     log.info("artifact %s: built", art_dir)
     return art_dir
 
 
 def _build_artifact(art_dir: Path, data_cfg, encoder_cfg, store: CoefficientStore, report: EncodeReport, ok: list[str],
-                    candidates: list[str], heldout: list[str], progress: bool, lazy) -> None:
-    """Select the fit shapes, fit the basis, project the rest, write the artifact and its reports into art_dir."""
+                    candidates: list[str], validation: list[str], test: list[str], progress: bool, lazy) -> None:
+    """Select the fit shapes among the candidates, fit the basis, project the other splits, write the artifact
+    and its reports into art_dir."""
     art_dir.mkdir(parents=True, exist_ok=True)
     fit_ids = select_fit_ids(candidates, data_cfg, store, report.keys, art_dir)
     chosen = set(fit_ids)
