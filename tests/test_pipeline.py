@@ -226,7 +226,7 @@ def test_evaluate_reuses_samples_and_clouds_only_when_made_the_same_way(real, mo
 def test_novelty_of_copies_and_of_the_oracle_against_every_training_row(real, tmp_path):
     """The copy test on an artifact: each oracle sample (a training row decoded) is at most its own
     reconstruction error away from the training set — its source is among the rows novelty searches —
-    and copies and the oracle sit well below the test shapes' own novelty."""
+    and copies of training shapes sit far below the test shapes' own novelty."""
     from spodify.encoder.decode import decode_features
     from spodify.metrics import novelty
     from spodify.pipeline.evaluate import _source_meshes, pointclouds
@@ -245,7 +245,10 @@ def test_novelty_of_copies_and_of_the_oracle_against_every_training_row(real, tm
 
     recon = np.array([chamfer_distance(O[k], T[i]) for k, i in enumerate(keep)])
     assert np.all(d_oracle["distances"] <= recon * (1 + 1e-5) + 1e-9)  # nearest is at most its own source
-    assert np.median(d_copy["distances"]) < np.median(d_oracle["distances"]) < 0.5 * np.median(d_test)
+    # copies sit far below new shapes; the oracle between (at R = 24 its reconstruction error is about a
+    # chair-to-chair distance, so only the order is pinned here; the default's numbers are in docs/results.md)
+    assert np.median(d_copy["distances"]) < 0.5 * np.median(d_test)
+    assert np.median(d_copy["distances"]) < np.median(d_oracle["distances"]) <= np.median(recon) * (1 + 1e-5)
     assert np.mean(d_copy["indices"] == np.arange(len(ids))) > 0.9  # a copy's nearest is its own source
 
 

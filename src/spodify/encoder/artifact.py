@@ -40,7 +40,8 @@ from spodify.io import atomic_save_npy, atomic_write_json, atomic_write_text
 SPLITS = ("fit", "projected", "validation", "test")
 """The artifact's row splits, in the order their rows are listed."""
 REFERENCE_SPLITS = ("validation", "test")
-"""The splits a generator may be scored against: in neither the basis nor training."""
+"""The splits a generator may be scored against: in neither the basis nor training
+(spodify.config.EVALUATE_SPLITS names the same two for evaluate.py's `split`; test is its default)."""
 SPLIT_FILES = {
     "fit": "features.npy",
     "projected": "projected_features.npy",

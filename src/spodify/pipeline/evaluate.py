@@ -42,7 +42,6 @@ from spodify.io import atomic_save_npy, atomic_write_bytes, atomic_write_json, a
 
 METRIC_COLUMNS = ("mmd_cd", "cov_cd", "nna_cd", "jsd")
 QUALITY_COLUMNS = (*METRIC_COLUMNS, "novelty_median", "novelty_ratio", "single_component", "watertight", "mean_components", "with_floaters")
-REFERENCE_SPLITS = ("test", "validation")
 HEADERS = {
     "mmd_cd": "MMD-CD ×10³ ↓",
     "cov_cd": "COV-CD % ↑",
