@@ -213,3 +213,25 @@ def test_shapes_equal_the_recorded_ones(family: str) -> None:
         m = generate_shape(family, i)
         assert m.volume == pytest.approx(vol, rel=1e-6), (family, i)
         assert m.area == pytest.approx(area, rel=1e-6), (family, i)
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_volumes_agree_with_an_independent_inside_count(family: str) -> None:
+    """The volumes pinned above are mesh.volume, the divergence-theorem sum over the faces: here they
+    are checked against something the mesh code does not compute — the share of uniform points in
+    the bounding box that the generalised winding number puts inside (point-cloud-utils), which
+    holes, inverted or doubled faces and failed unions would all move. 60 000 points: 3 standard
+    errors are 1–3 % of these volumes."""
+    from spodify.encoder.sdf import winding_number
+
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        m = generate_shape(family, i)
+        lo, hi = m.bounds
+        pts = rng.uniform(lo, hi, size=(60_000, 3))
+        inside = winding_number(m.vertices, m.faces, pts) > 0.5
+        box = float(np.prod(hi - lo))
+        p = inside.mean()
+        mc, se = p * box, box * np.sqrt(p * (1 - p) / len(pts))
+        assert abs(mc - m.volume) < 3 * se + 1e-9, (family, i, mc, m.volume, se)
+        assert abs(m.volume - KNOWN_SHAPES[family][0][i]) < 3 * se  # the pin is that volume, within the same error
