@@ -18,7 +18,9 @@ echo "== 1/4 prepare + reconstruct: $N procedural chairs at 64³ → spectral ba
 $PY generate.py mode=reconstruct $COMMON d=512 max_shapes=2 n_points=10000 out_dir=$OUT/reconstruct
 
 echo "== 2/4 train: EDM on d=512 spectral features of every training chair, $STEPS steps (guide beside it)"
-$PY train.py $COMMON trainer.max_steps=$STEPS monitor.preview_every_n_steps=$((STEPS / 2)) hydra.run.dir=$OUT/train
+# guide.weight=4 (the default's is 3): chosen on 200 validation chairs of a 9000-step run (docs/performance.md,
+# "make demo"): single-component samples 32 → 40.5 %, 1-NNA 71 → 72 % (within its ±2.2 s.e.)
+$PY train.py $COMMON trainer.max_steps=$STEPS guide.weight=${DEMO_GUIDANCE:-4} monitor.preview_every_n_steps=$((STEPS / 2)) hydra.run.dir=$OUT/train
 
 echo "== 3/4 generate: 16 new chairs + gallery.png"
 $PY generate.py run_dir=$OUT/train num_samples=16
