@@ -19,10 +19,11 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "spodify"
 
 # Which spodify layers each layer may import (besides itself). Keep in step with docs/architecture.md.
-_BASE = {"io", "config"}
+_BASE = {"io", "config", "timing"}
 _TORCH = _BASE | {"device"}  # the torch layers share spodify.device
 ALLOWED: dict[str, set[str]] = {
     "io": set(),
+    "timing": set(),
     "config": {"io"},
     "device": set(),
     "data": _BASE,

@@ -45,17 +45,16 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import time
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import scipy.linalg
 from tqdm.auto import tqdm
 
 from spodify.io import atomic_save_npy
+from spodify.timing import Stopwatch
 
 log = logging.getLogger(__name__)
 
@@ -466,7 +465,7 @@ def select_representatives(
     if not 1 <= n < len(candidates):
         raise ValueError(f"need 1 <= n < {len(candidates)} representatives, got {n}")
     root = Path(cache_dir) if cache_dir is not None else None
-    watch = _Stopwatch()
+    watch = Stopwatch()
     with watch.step("chamfer_total_s"):  # clouds (if not cached) and the matrix
         D, cached = _candidate_chamfer(keys, load_mesh, n_points, root, device, progress, watch)
     with watch.step("diffusion_maps_s"):
@@ -490,7 +489,7 @@ def select_representatives(
 
 
 def _candidate_chamfer(keys: Sequence[str], load_mesh: Callable[[int], "object"], n_points: int, root: Path | None,
-                       device, progress: bool, watch: "_Stopwatch") -> tuple[np.ndarray, bool]:
+                       device, progress: bool, watch: Stopwatch) -> tuple[np.ndarray, bool]:
     """The candidates' Chamfer matrix, cached under root/chamfer; their clouds (root/clouds) only if it is not."""
 
     def clouds() -> np.ndarray:
@@ -499,23 +498,3 @@ def _candidate_chamfer(keys: Sequence[str], load_mesh: Callable[[int], "object"]
 
     return chamfer_matrix(clouds, keys, cache_dir=root / "chamfer" if root else None, n_points=n_points, device=device,
                           progress=progress)
-
-
-class _Stopwatch:
-    """Seconds per named step, in the order they end, and the total since it was made."""
-
-    def __init__(self) -> None:
-        self.t_start = time.perf_counter()
-        self.seconds: dict[str, float] = {}
-
-    @contextmanager
-    def step(self, name: str) -> Iterator[None]:
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.seconds[name] = time.perf_counter() - t0
-
-    def finish(self) -> dict[str, float]:
-        self.seconds["total_s"] = time.perf_counter() - self.t_start
-        return self.seconds

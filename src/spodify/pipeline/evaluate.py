@@ -27,10 +27,9 @@ import io
 import json
 import math
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 import trimesh
@@ -39,6 +38,7 @@ from tqdm.auto import tqdm
 
 from spodify.data.meshio import MESH_SUFFIXES, MeshError, load_mesh
 from spodify.io import atomic_save_npy, atomic_write_bytes, atomic_write_json, atomic_write_text
+from spodify.timing import Stopwatch
 
 METRIC_COLUMNS = ("mmd_cd", "cov_cd", "nna_cd", "jsd")
 QUALITY_COLUMNS = (*METRIC_COLUMNS, "novelty_median", "novelty_ratio", "single_component", "watertight", "mean_components", "with_floaters")
@@ -150,21 +150,6 @@ def pointclouds(meshes: Sequence[trimesh.Trimesh | None], n_points: int, seed: i
     return clouds.astype(np.float32), keep
 
 
-class StageTimer:
-    """Wall seconds per named stage of an evaluation (`with timer("metrics"): ...`), summed per name."""
-
-    def __init__(self) -> None:
-        self.seconds: dict[str, float] = {}
-
-    @contextmanager
-    def __call__(self, name: str) -> Iterator[None]:
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
-
-
 def evaluate_sets(
     samples: Sequence[trimesh.Trimesh | None],
     references: Sequence[trimesh.Trimesh] | None,
@@ -176,7 +161,7 @@ def evaluate_sets(
     ref_pc: np.ndarray | None = None,
     train_pc: np.ndarray | None = None,
     train_mesh: Callable[[int], trimesh.Trimesh] | None = None,
-    timer: StageTimer | None = None,
+    timer: Stopwatch | None = None,
 ) -> dict[str, Any]:
     """All metrics between two mesh sets; writes metrics.{json,csv,md} and plots to out_dir.
 
@@ -188,12 +173,12 @@ def evaluate_sets(
     from spodify.metrics import generation_metrics, mesh_quality, novelty
 
     cfg = cfg or EvaluateConfig()
-    timer = timer or StageTimer()
+    timer = timer or Stopwatch()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     device = None if cfg.device == "auto" else cfg.device
     t0 = time.perf_counter()
-    with timer("point clouds"):
+    with timer.step("point clouds"):
         quality = mesh_quality(list(samples))
         s_pc, s_keep = pointclouds(samples, cfg.n_points, cfg.seed, cfg.normalization, "points: samples")
         if ref_pc is None:
@@ -203,7 +188,7 @@ def evaluate_sets(
     if len(s_pc) == 0:
         raise ValueError("every generated shape is empty: nothing to evaluate")
     chamfer = dict(threads=cfg.chamfer_threads, resume_dir=Path(cfg.cache_dir) / "chamfer")
-    with timer("metrics"):
+    with timer.step("metrics"):
         gm = generation_metrics(s_pc, ref_pc, device=device, progress=cfg.progress, emd=cfg.emd, emd_method=cfg.emd_method,
                                 emd_eps=float(cfg.emd_eps), **chamfer)
     result: dict[str, Any] = {k: gm[k] for k in gm if not isinstance(gm[k], np.ndarray)}
@@ -212,7 +197,7 @@ def evaluate_sets(
     result["num_references"] = int(len(ref_pc))
     result["novelty_train_rows"] = 0 if train_pc is None else int(len(train_pc))
     if train_pc is not None and len(train_pc):
-        with timer("novelty"):
+        with timer.step("novelty"):
             nov = novelty(s_pc, train_pc, device=device, progress=cfg.progress, **chamfer)
             d = nov["distances"]
             result.update({"novelty_median": float(np.median(d)), "novelty_mean": float(np.mean(d)), "novelty_min": float(np.min(d))})
@@ -221,7 +206,7 @@ def evaluate_sets(
             d_ref = novelty(ref_pc, train_pc, device=device, progress=cfg.progress, **chamfer)["distances"]
             result["heldout_novelty_median"] = float(np.median(d_ref))
             result["novelty_ratio"] = result["novelty_median"] / result["heldout_novelty_median"] if result["heldout_novelty_median"] > 0 else float("nan")
-        with timer("pictures"):
+        with timer.step("pictures"):
             _novelty_picture(d, d_ref, out_dir / "novelty.png")
             _novelty_pairs(samples, train_mesh or (lambda i: train[i]), s_keep, nov, out_dir / "novelty_pairs.png")
         atomic_write_json(out_dir / "novelty.json", {"distances": d.tolist(), "nearest_train": nov["indices"].tolist(), "heldout_distances": d_ref.tolist()})
@@ -325,12 +310,12 @@ def evaluate_folders(cfg: EvaluateConfig) -> dict[str, Any]:
     _, refs = load_mesh_folder(cfg.references, cfg.max_references)
     train = load_mesh_folder(cfg.train)[1] if cfg.train else None
     out = Path(cfg.out_dir or Path(cfg.samples).parent / "eval")
-    timer = StageTimer()
+    timer = Stopwatch()
     result = evaluate_sets(samples, refs, out, train, cfg, {"samples": str(cfg.samples), "references": str(cfg.references)}, timer=timer)
     if train and "novelty_median" in result:
         from spodify.metrics import novelty, novelty_verdict
 
-        with timer("novelty"):  # no basis, no oracle: the training meshes sampled afresh are the copies
+        with timer.step("novelty"):  # no basis, no oracle: the training meshes sampled afresh are the copies
             t_pc, _ = pointclouds(train, cfg.n_points, cfg.seed + 2_000_003, cfg.normalization, "points: training")
             c_pc, _ = pointclouds(train[: len(samples)], cfg.n_points, cfg.seed + 3_000_003, cfg.normalization, "points: copies")
             d_copy = novelty(c_pc, t_pc, progress=cfg.progress, threads=cfg.chamfer_threads, resume_dir=Path(cfg.cache_dir) / "chamfer")
@@ -567,9 +552,9 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
     from spodify.metrics import novelty, novelty_verdict
     from spodify.pipeline.generate import find_checkpoint, load_model
 
-    timer = StageTimer()
+    timer = Stopwatch()
     run_dir = Path(cfg.run_dir)
-    with timer("load"):
+    with timer.step("load"):
         generator, artifact = load_model(find_checkpoint(run_dir), cfg.device)
         generator.set_guidance(getattr(cfg, "guidance", None), getattr(cfg, "guidance_interval", None))
     split_ids = artifact.split_ids(cfg.split)  # never a fit or projected row: a model trains on those
@@ -578,11 +563,11 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
         raise ValueError(f"the artifact {artifact.root} has no {cfg.split} shapes: build it with data.{cfg.split}_fraction > 0 to evaluate")
     n = cfg.num_samples or len(ref_ids)
     sample_dir = run_dir / "samples"
-    with timer("sampling"):
+    with timer.step("sampling"):
         gen = _samples_for(generator, artifact, sample_dir, n, cfg)
         files = gen["meshes"][:n]
         samples = [trimesh.load(sample_dir / f, force="mesh", process=False) if f else None for f in files]
-    with timer("point clouds"):
+    with timer.step("point clouds"):
         ref_pc, _ = artifact_clouds(artifact, ref_ids, cfg, cfg.seed + 1_000_003, f"{cfg.split} references")
         train_alpha, train_ids = artifact.training_rows(generator.d, include_projected=generator.trains_on_projected)
         n_train = len(train_ids) if cfg.novelty_train is None else min(int(cfg.novelty_train), len(train_ids))
@@ -597,7 +582,7 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
                            train_mesh=train_mesh, timer=timer)
     rows = [result]
     if train_pc is not None and len(train_pc):
-        with timer("novelty"):  # copies: training shapes sampled afresh, the floor of the novelty scale
+        with timer.step("novelty"):  # copies: training shapes sampled afresh, the floor of the novelty scale
             copy_ids = [train_ids[i] for i in train_kept[: min(n, len(train_kept))]]
             copy_pc, _ = artifact_clouds(artifact, copy_ids, cfg, cfg.seed + 3_000_003, "copies of training shapes")
             device = None if cfg.device == "auto" else cfg.device
@@ -605,7 +590,7 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
                              resume_dir=Path(cfg.cache_dir) / "chamfer")["distances"]
             result["copies_novelty_median"] = float(np.median(d_copy))
     if cfg.baselines:
-        with timer("baselines"):
+        with timer.step("baselines"):
             result["baselines"] = evaluate_baselines(artifact, train_alpha, ref_pc, train_pc, len(samples), out, cfg, train_mesh)
         rows += list(result["baselines"].values())
     if "novelty_median" in result:
