@@ -529,6 +529,9 @@ def _source_clouds(meta: dict, ids: list[str], cfg: EvaluateConfig, seed: int, d
     return clouds.astype(np.float32), kept
 
 
+SAMPLE_BATCH = 64  # rows per sampler call when evaluate draws a run's samples (part of their samples_key)
+
+
 def _samples_for(generator, artifact, sample_dir: Path, n: int, cfg: EvaluateConfig) -> dict:
     """generation.json of the run's samples, drawn again unless what made them (`samples_key`:
     weights, count, seed, sampler settings, guidance) is what this evaluation asks for."""
@@ -536,11 +539,11 @@ def _samples_for(generator, artifact, sample_dir: Path, n: int, cfg: EvaluateCon
 
     gen_path = sample_dir / "generation.json"
     gen = json.loads(gen_path.read_text()) if gen_path.exists() else {}
-    key = samples_key(generator, n, 64, cfg.seed, dict(generator.sampler))
+    key = samples_key(generator, n, SAMPLE_BATCH, cfg.seed, dict(generator.sampler))
     if cfg.regenerate or gen.get("samples_key") != key or "meshes" not in gen:
         if gen:
             print(f"[evaluate] {sample_dir}: its samples were made otherwise (samples_key {gen.get('samples_key')} != {key}): sampling again")
-        gen = generate_samples(generator, artifact, sample_dir, num_samples=n, batch_size=64, seed=cfg.seed,
+        gen = generate_samples(generator, artifact, sample_dir, num_samples=n, batch_size=SAMPLE_BATCH, seed=cfg.seed,
                                sampler=dict(generator.sampler), mesh_format=cfg.mesh_format, progress=cfg.progress)
     return gen
 
