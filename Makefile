@@ -8,7 +8,7 @@ LOCK := requirements.lock
 LATEST ?= .venv-latest
 PYTEST_ARGS ?= -q --timeout=900 tests
 
-.PHONY: venv demo test test-fast test-latest lock bench clean
+.PHONY: venv demo test test-fast lint format test-latest lock bench clean
 
 # Editing the lock or pyproject rebuilds the venv from scratch: nothing left over from an older set.
 $(BIN)/.installed: pyproject.toml $(LOCK)
@@ -18,6 +18,8 @@ $(BIN)/.installed: pyproject.toml $(LOCK)
 	$(BIN)/python -m pip install -q -r $(LOCK)
 	$(BIN)/python -m pip install -q --no-deps --no-build-isolation -e .
 	$(BIN)/python -m pip check
+	# the encoder's numba kernels, compiled once per install into numba's cache (never per worker process)
+	$(BIN)/python -m spodify.encoder.warm
 	touch $@
 
 venv: $(BIN)/.installed
@@ -27,6 +29,15 @@ demo: venv
 
 test: venv
 	OMP_NUM_THREADS=1 $(BIN)/python -m pytest $(PYTEST_ARGS)
+
+# ruff (pyproject's [tool.ruff]): the lint rules and the formatter's layout; CI runs it before the tests.
+lint: venv
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: venv
+	$(BIN)/ruff check --fix .
+	$(BIN)/ruff format .
 
 # While developing: everything but the tests marked slow (CI and `make test` run those too).
 test-fast: venv

@@ -30,8 +30,8 @@ from spodify.config import EncoderConfig
 from spodify.data.procedural import generate_shape
 from spodify.encoder.decode import decode_coefficients
 from spodify.encoder.encode import encoder_settings, limited_field
-from spodify.metrics import chamfer_distance, mesh_components, normalize_unit_cube, sample_surface
 from spodify.encoder.wavelet import dwt_lowpass
+from spodify.metrics import chamfer_distance, mesh_components, normalize_unit_cube, sample_surface
 
 
 def measure(R: int, k: float, n: int) -> dict:
@@ -64,10 +64,10 @@ def measure(R: int, k: float, n: int) -> dict:
 def truncation_table(ds: list[int], n: int = 100, seed: int = 0) -> None:
     """Single-component and floater shares of n training chairs decoded from d features."""
     from spodify.config import DataConfig
-    from spodify.encoder.decode import decode_features
-    from spodify.pipeline.prepare import prepare_artifact
-    from spodify.metrics import mesh_quality
     from spodify.encoder.artifact import SpectralArtifact
+    from spodify.encoder.decode import decode_features
+    from spodify.metrics import mesh_quality
+    from spodify.pipeline.prepare import prepare_artifact
 
     art = SpectralArtifact.load(prepare_artifact(DataConfig(), EncoderConfig(), ".cache"))
     rows = np.random.default_rng(seed).choice(len(art.features), n, replace=False)

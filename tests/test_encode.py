@@ -17,11 +17,11 @@ from spodify.data.meshio import MeshError, load_mesh
 from spodify.data.sources import ShapeSource, list_sources
 from spodify.encoder.decode import decode_coefficients
 from spodify.encoder.encode import encode_mesh, encoder_settings, store_for
-from spodify.pipeline.prepare import encode_sources, prepare_artifact
 from spodify.encoder.normalize import normalization_transform
 from spodify.encoder.sdf import grid_points, sdf_grid, winding_number
 from spodify.encoder.store import CoefficientStore
 from spodify.encoder.wavelet import lowpass_shape
+from spodify.pipeline.prepare import encode_sources, prepare_artifact
 
 R = 32
 
@@ -63,9 +63,13 @@ def test_bad_meshes_are_skipped_with_reasons(bad_folder, tmp_path):
     again = encode_sources(sources, store, workers=0, progress=False)
     assert again.computed == 0 and again.reused == 2 and len(again.failures) == 5
     # and the artifact builds from the good ones, listing the bad ones
-    art = prepare_artifact(data, EncoderConfig(resolution=16, workers=0), tmp_path / "cache", progress=False)
+    art = prepare_artifact(data, EncoderConfig(resolution=16, workers=0, store_projected="full"), tmp_path / "cache", progress=False)
     meta = json.loads((art / "meta.json").read_text())
     assert meta["num_fit"] == 2 and len(meta["failures"]) == 5
+    # alpha mode splits the 7 listed files before encoding any: the bad ones drop out of their splits
+    art = prepare_artifact(data, EncoderConfig(resolution=16, workers=0), tmp_path / "cache", progress=False)
+    meta = json.loads((art / "meta.json").read_text())
+    assert sum(meta[f"num_{s}"] for s in ("fit", "projected", "validation", "test")) == 2 and len(meta["failures"]) == 5
 
 
 def test_load_mesh_names_the_file(tmp_path):
@@ -105,12 +109,20 @@ def test_killed_store_resumes_identical_to_uninterrupted(tmp_path):
     killed = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-c", _WORKER.format(R=R, n=n), str(killed)])
     deadline = time.time() + 120
-    while time.time() < deadline and len(list(killed.glob("stores/*/rows/*/*.npy"))) < 3:
+
+    def rows_done() -> int:  # whole rows only: a writer's temporary (.<key>.npy.*.npy) matches *.npy too
+        return sum(not p.name.startswith(".") for p in killed.glob("stores/*/rows/*/*.npy"))
+
+    while time.time() < deadline and rows_done() < 3:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    partial = len(list(killed.glob("stores/*/rows/*/*.npy")))
+    partial = rows_done()
     assert 3 <= partial < n, "the worker finished before it could be interrupted"
+    # what a kill in the middle of a row leaves: its temporaries (made here, so the sweep is always exercised)
+    row_dir = next(killed.glob("stores/*/rows/*/*.npy")).parent
+    (row_dir / ".0123.npy.killed.npy").write_bytes(b"\x93NUMPY")
+    (row_dir / ".0123.json.killed.tmp").write_text("{")
 
     store = store_for(EncoderConfig(resolution=R), killed)
     resumed = encode_sources(sources, store, workers=0, progress=False)
@@ -143,7 +155,7 @@ def test_mesh_layouts(tmp_path):
     with pytest.raises(FileNotFoundError, match="not a directory"):
         list_sources(DataConfig(source="folder", root=str(tmp_path / "nope")))
     with pytest.raises(ValueError, match="unknown procedural family"):
-        list_sources(DataConfig(family="tables"))
+        list_sources(DataConfig(family="lamps"))
 
 
 def test_decode_full_rank_box_lands_in_normalised_frame():
@@ -179,8 +191,8 @@ def test_signs_on_a_mesh_with_holes(cgal_meshes):
 @pytest.mark.slow
 def test_full_rank_reconstruction_of_real_meshes_is_close(cgal_meshes, tmp_path):
     """cow/elephant/fandisk at R=64 through a 3-shape basis, full rank: the low-pass floor."""
-    from spodify.pipeline.reconstruct import reconstruct_sources
     from spodify.encoder.artifact import SpectralArtifact
+    from spodify.pipeline.reconstruct import reconstruct_sources
 
     folder = tmp_path / "real"
     folder.mkdir()
@@ -202,3 +214,20 @@ def test_nearly_flat_triangles_give_finite_rows():
 
     row, _ = encode_mesh(generate_shape("chairs", 79, 0), encoder_settings(EncoderConfig(resolution=R)))
     assert np.all(np.isfinite(row))
+
+
+def test_encode_mesh_equals_the_reference_stages():
+    """encode_mesh's fused sign + limiter pass and compiled DWT against the stages one by one
+    (sdf_grid → apply_limiter → PyWavelets dwtn): equal to float32 round-off."""
+    import pywt
+
+    from spodify.data.procedural import generate_shape
+    from spodify.encoder.limiter import apply_limiter
+
+    mesh = generate_shape("chairs", 0, 0)
+    settings = encoder_settings(EncoderConfig(resolution=R))
+    row, transform = encode_mesh(mesh, settings)
+    sdf = sdf_grid(transform.apply(mesh.vertices), mesh.faces, R)
+    g = apply_limiter(sdf, settings["limiter"], settings["tanh_scale"], settings["clip_value"])
+    ref = pywt.dwtn(g.astype(np.float64), settings["wavelet"], mode=settings["wavelet_mode"])["aaa"]
+    np.testing.assert_allclose(row, ref.reshape(-1), rtol=0, atol=2e-6)

@@ -49,3 +49,25 @@ def test_surface_level_is_g_of_zero():
 def test_unknown_limiter_names_the_choices():
     with pytest.raises(ValueError, match="unknown limiter 'tanhh'; choose one of tanh, clip, none"):
         apply_limiter(F, "tanhh")
+
+
+@pytest.mark.parametrize("kind,k", [("tanh", 1.0), ("tanh", 3.0), ("tanh", 12.5), ("clip", 1.0), ("none", 1.0)])
+def test_compiled_sign_and_limiter_equal_the_numpy_limiter(kind, k):
+    """`field_kernels.signed_limited` (encode_mesh's one pass: sign + g, in place) against
+    apply_limiter of the signed field: the tanh to 3e-7 (its rational form, float32), the others exactly."""
+    from spodify.encoder.encode import _KIND
+    from spodify.encoder.field_kernels import signed_limited
+
+    rng = np.random.default_rng(0)
+    dist = rng.uniform(0.0, 0.9, 100_003).astype(np.float32)
+    dist[:7] = [0.0, 1e-6, 3e-4, 5e-4, 2.0, 7.0, 9.0]
+    inside = rng.random(dist.shape) < 0.3
+    ref = apply_limiter(np.where(inside, -dist, dist).astype(np.float32), kind, tanh_scale=k, clip_value=0.1)
+    out = dist.copy()
+    signed_limited(out, inside, _KIND[kind], k, 0.1, out)
+    assert out.dtype == np.float32
+    if kind == "tanh":
+        np.testing.assert_allclose(out, ref, rtol=0, atol=3e-7)
+        assert (out[~inside] >= -0.5).all() and (out[inside] <= -0.5).all()  # the side of the surface level
+    else:
+        np.testing.assert_array_equal(out, ref)

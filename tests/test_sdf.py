@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from spodify.encoder import sdf as S
 from spodify.data.procedural import generate_shape
+from spodify.encoder import sdf as S
 from spodify.encoder.normalize import normalization_transform
 
 # --------------------------------------------------------------------------- #
@@ -166,6 +166,18 @@ def test_fast_distances_match_brute_force(name: str, R: int) -> None:
     r = check_distances(v, f, R)
     assert r["near"] <= 1e-5, f"{name} R={R}: band error {r['near']:.2e} > 1e-5"
     assert r["far"] <= 0.25, f"{name} R={R}: far-field error {r['far']:.3f} voxels > 1/4"
+
+
+@pytest.mark.parametrize("far_field", ["coarse8", "sweeps"])
+@pytest.mark.parametrize("name,R", [("sphere", 64), ("chair", 64)])
+def test_far_fields_meet_the_bound_where_the_last_level_is_not_exact(name: str, R: int, far_field: str, monkeypatch) -> None:
+    """Both far fields (the default, encoder version 5, and the sweeps of versions 3–4) at a
+    resolution whose last level is built from coarser ones (16³ / 32³ exact), against brute force."""
+    monkeypatch.setattr(S, "_FAR_FIELD", far_field)
+    v, f = MESHES[name]()
+    r = check_distances(v, f, R)
+    assert r["near"] <= 1e-5
+    assert r["far"] <= 0.25 * (0.6 if far_field == "coarse8" else 1.0), r  # measured 0.11–0.12 for coarse8
 
 
 @pytest.mark.parametrize("name,R", [("sphere", 24), ("l_shape", 24), ("chair", 24)])
@@ -354,6 +366,7 @@ def test_watertight_sign_needs_no_winding_number(monkeypatch) -> None:
     """A closed mesh takes the crossing count alone: the cap path is never entered."""
     called = []
     monkeypatch.setattr(S, "_inside_with_caps", lambda *a, **k: called.append(1))
+    monkeypatch.setattr(S, "_inside_with_cap_tree", lambda *a, **k: called.append(1))
     v, f = chair()
     inside = S.inside_grid(v, f, 24)
     assert not called and inside.any()
@@ -481,8 +494,8 @@ def test_wild_meshes_reconstruct_like_the_clean_one(cgal_meshes) -> None:
     from spodify.config import EncoderConfig
     from spodify.encoder.decode import decode_coefficients
     from spodify.encoder.encode import encode_mesh, encoder_settings
-    from spodify.pipeline.reconstruct import compare_meshes
     from spodify.encoder.wavelet import lowpass_shape
+    from spodify.pipeline.reconstruct import compare_meshes
 
     R = 32
     settings = encoder_settings(EncoderConfig(resolution=R))
@@ -499,3 +512,79 @@ def test_wild_meshes_reconstruct_like_the_clean_one(cgal_meshes) -> None:
         ref = chamfer(trimesh.Trimesh(w.solids[0][0], w.solids[0][1], process=False) if len(solids) == 1 else clean, clean)
         got = chamfer(trimesh.Trimesh(w.vertices, w.faces, process=False), clean)
         assert got < 1.5 * ref, (case, got, ref)
+
+
+# --------------------------------------------------------------------------- #
+# the caps' winding number: groups and tree give the exact decision (issue 24)
+# --------------------------------------------------------------------------- #
+def _open_shell(v: np.ndarray, f: np.ndarray, holes: int, seed: int = 0) -> np.ndarray:
+    """Faces of a shell with `holes` random single faces removed (hundreds of boundary loops)."""
+    keep = np.ones(len(f), bool)
+    keep[np.random.default_rng(seed).choice(len(f), holes, replace=False)] = False
+    return f[keep]
+
+
+def _cut_sphere() -> tuple[np.ndarray, np.ndarray]:
+    """A sphere cut by a plane: one long boundary loop, the cap tree's case."""
+    v, f = sphere(subdiv=3)
+    return v, f[v[f].mean(1)[:, 2] < 0.15]
+
+
+@pytest.mark.parametrize("method", ["groups", "tree"])
+@pytest.mark.parametrize("sign", ["winding", "abs"])
+@pytest.mark.parametrize("make", [_sphere_with_holes, _cut_sphere, lambda: (sphere()[0], _open_shell(*sphere(), 60))])
+def test_cap_methods_equal_the_thresholded_winding_number(make, sign, method, monkeypatch) -> None:
+    """Both cap evaluators (the groups of fan triangles and the tree over balanced caps)
+    decide every cell as the brute-force winding number does."""
+    monkeypatch.setattr(S, "_CAPS_METHOD", method)
+    v, f = make()
+    R = 24
+    got = S.inside_grid(v, f, R, sign=sign)
+    w = exact_winding_number(v, f, S.grid_points(R)).reshape(R, R, R)
+    want = (np.abs(w) > 0.5) if sign == "abs" else (w > 0.5)
+    clear = np.abs(np.abs(w) - 0.5) > 1e-9
+    np.testing.assert_array_equal(got[clear], want[clear])
+
+
+def test_balanced_caps_close_the_chain() -> None:
+    """The balanced-diagonal caps leave no boundary: every directed edge of S + C cancels."""
+    v, f = _cut_sphere()
+    V, ff = S._merge(*S._check_mesh(v, f))
+    V2, T, ncap, loop = S._close_balanced(V, ff)
+    assert ncap > 0 and len(V2) == len(V) and len(loop) == ncap
+    E = np.stack([T, np.roll(T, -1, axis=1)], -1).reshape(-1, 2)
+    key = np.minimum(E[:, 0], E[:, 1]) * len(V) + np.maximum(E[:, 0], E[:, 1])
+    net = np.zeros(key.max() + 1, np.int64)
+    np.add.at(net, key, np.where(E[:, 0] < E[:, 1], 1, -1))
+    assert not net.any()
+
+
+@pytest.mark.cgal
+@pytest.mark.parametrize("name", ["elephant-with-holes.off", "pig.stl", "b9_mesh.off", "fandisk.off"])
+def test_cap_methods_agree_on_cgal_meshes(cgal_meshes, name, monkeypatch) -> None:
+    """CGAL's meshes with holes (154 loops in the elephant, 426 in pig.stl, 76 long ones in
+    b9_mesh) and an open shell of the fandisk (300 faces removed: ~300 loops): the tree, the
+    groups and `auto` give the same inside at every cell."""
+    path = cgal_meshes / name
+    if not path.exists():
+        pytest.skip(f"{name} is not in this CGAL data set")
+    m = trimesh.load(path, process=False, force="mesh")
+    v, f = _norm(m)
+    if name == "fandisk.off":
+        f = _open_shell(v, f, 300)
+    R = 32
+    got = {}
+    for method in ("groups", "tree", "auto"):
+        monkeypatch.setattr(S, "_CAPS_METHOD", method)
+        got[method] = S.inside_grid(v, f, R)
+    np.testing.assert_array_equal(got["tree"], got["groups"])
+    np.testing.assert_array_equal(got["auto"], got["groups"])
+    assert got["groups"].any()
+
+
+@pytest.mark.slow
+def test_warm_compiles_every_kernel() -> None:
+    """`python -m spodify.encoder.warm` runs every path (and a second run only loads)."""
+    from spodify.encoder.warm import warm
+
+    assert warm(verbose=False) > 0

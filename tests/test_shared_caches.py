@@ -14,8 +14,13 @@ import numpy as np
 import pytest
 
 from spodify.config import DataConfig, EncoderConfig
-from spodify.encoder.artifact import (ARTIFACT_FILES, ArtifactHashError, SpectralArtifact, artifact_content_hash,
-                                      legacy_artifact_content_hash)
+from spodify.encoder.artifact import (
+    ARTIFACT_FILES,
+    ArtifactHashError,
+    SpectralArtifact,
+    artifact_content_hash,
+    legacy_artifact_content_hash,
+)
 from spodify.encoder.store import CoefficientStore
 from spodify.testing import make_synthetic_artifact
 

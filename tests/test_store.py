@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import spodify.encoder.store as store_mod
-from spodify.io import atomic_save_npy, atomic_write_json
 from spodify.encoder.store import CoefficientStore
+from spodify.io import atomic_save_npy, atomic_write_json
 
 SETTINGS = {"resolution": 16, "limiter": "tanh"}
 

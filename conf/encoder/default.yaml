@@ -3,4 +3,6 @@
 # tanh_scale 1 (k in g(f) = ½ tanh(k f) − ½; clip_value 0.1 for NWD's limiter=clip), wavelet coif1
 # (symmetric), max_rank 1000, workers 2 local processes, backend local (dask: encoding and SVD as
 # tasks on a dask.distributed cluster; scheduler: tcp://host:8786, a scheduler file or null for a
-# LocalCluster), pictures true (basis.png, alpha_pca.png, alpha_tsne.png with every artifact).
+# LocalCluster), pictures true (basis.png, alpha_pca.png, alpha_tsne.png with every artifact),
+# store_projected alpha (the store keeps full rows of the fit shapes only, α = C V of the others;
+# full: every shape's row, docs/encoder.md "Storage").

@@ -18,7 +18,13 @@ Layout (a directory):
   singular_values.npy      (r,) float64         descending
   basis.npy                (m, r) float32       V, orthonormal columns (memory-mapped on load)
   ids.json                 {"fit": [...], "projected": [...], "validation": [...], "test": [...]}
-  meta.json                encoder settings, coefficient shape, library versions, hashes
+  meta.json                encoder settings, coefficient shape, library versions, hashes; the category
+                           names ("categories") and each row's label per split ("labels": {split: [k]},
+                           k indexes categories). An artifact written before labels has one implicit
+                           category (`SpectralArtifact.categories`: its family or data name), every label 0;
+                           how the store keeps the rows ("store_projected": full | alpha; with alpha also
+                           "basis_sha256", each split's "alpha_keys" and "storage"; docs/encoder.md, "Storage").
+                           The files and their meaning are the same in both modes
   content_hash.txt         written last: a directory without it is an interrupted write; the sha256
                            of every byte of the files above, checked on load
 """
@@ -186,6 +192,52 @@ class SpectralArtifact:
     def num_rows(self, split: str) -> int:
         return len(self.split_ids(split))
 
+    # ----------------------------------------------------------------- category labels
+
+    @property
+    def categories(self) -> list[str]:
+        """The category names in label order; an artifact without labels has one implicit category
+        (its procedural family, else its data name)."""
+        cats = self.meta.get("categories")
+        if cats:
+            return list(cats)
+        data = self.meta.get("data") or {}
+        return [
+            str(
+                data.get("family")
+                if data.get("source", "procedural") == "procedural" and data.get("family")
+                else data.get("name", "all")
+            )
+        ]
+
+    @property
+    def num_categories(self) -> int:
+        return len(self.categories)
+
+    def labels(self, split: str) -> np.ndarray:
+        """The category label (int64, an index into `categories`) of every row of one split, in row order."""
+        n = self.num_rows(self._check_split(split))
+        stored = (self.meta.get("labels") or {}).get(split)
+        if stored is None:
+            return np.zeros(n, dtype=np.int64)
+        out = np.asarray(stored, dtype=np.int64)
+        if out.shape != (n,):
+            raise ValueError(f"{self.root}: meta.json has {out.shape[0]} labels for the {n} rows of the {split} split")
+        return out
+
+    def training_labels(self, include_projected: bool = False) -> np.ndarray:
+        """The labels of `training_rows(d, include_projected)`'s rows, in the same order."""
+        out = self.labels("fit")
+        if include_projected and self.num_rows("projected"):
+            out = np.concatenate([out, self.labels("projected")])
+        return out
+
+    def category_index(self, name_or_index: str | int) -> int:
+        """The label of a category given by name or by index (a string of digits counts as an index
+        only when no category has that name)."""
+        cats = self.categories
+        return category_index(cats, name_or_index)
+
     @property
     def content_hash(self) -> str:
         return self.meta.get("content_hash") or artifact_content_hash(self.root)
@@ -221,6 +273,19 @@ class SpectralArtifact:
             split_features={s: np.load(root / SPLIT_FILES[s]) for s in other},
             split_ids_={s: list(ids.get(s, [])) for s in other},
         )
+
+
+def category_index(categories: Sequence[str], name_or_index: str | int) -> int:
+    """The label of a category in `categories` by name or index; ValueError naming the choices."""
+    cats = list(categories)
+    key = str(name_or_index)
+    if key in cats:
+        return cats.index(key)
+    if key.lstrip("-").isdigit() and -len(cats) <= int(key) < len(cats):
+        return int(key) % len(cats)
+    raise ValueError(
+        f"unknown category {name_or_index!r}; the categories are {', '.join(cats)} (or their indices 0..{len(cats) - 1})"
+    )
 
 
 def save_artifact(

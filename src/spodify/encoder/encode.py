@@ -22,12 +22,13 @@ from spodify.encoder.artifact import SpectralArtifact
 from spodify.encoder.basis import project
 from spodify.encoder.limiter import apply_limiter
 from spodify.encoder.normalize import NormalizationTransform, normalization_transform
-from spodify.encoder.sdf import sdf_grid
+from spodify.encoder.sdf import unsigned_and_inside
 from spodify.encoder.store import CoefficientStore, settings_hash
 from spodify.encoder.wavelet import dwt_lowpass
 
 # Bump when the encoder's numerics change: old store rows are then never reused (history: docs/encoder.md).
-ENCODER_VERSION = 4
+ENCODER_VERSION = 5
+_KIND = {"tanh": 0, "clip": 1, "none": 2}  # `field_kernels.signed_limited`'s codes of the limiters
 ROW_SETTINGS = ("resolution", "pad", "limiter", "tanh_scale", "clip_value", "wavelet", "wavelet_mode")
 
 
@@ -39,12 +40,22 @@ def encoder_settings(encoder_cfg) -> dict:
 
 
 def limited_field(mesh: trimesh.Trimesh, settings: dict) -> tuple[np.ndarray, NormalizationTransform]:
-    """g(SDF) on the R³ grid of the normalised mesh, float32 (R, R, R), and the transform."""
+    """g(SDF) on the R³ grid of the normalised mesh, float32 (R, R, R), and the transform.
+
+    The sign and the limiter are one compiled pass over the unsigned distance
+    (`field_kernels.signed_limited`), equal to `apply_limiter(sdf_grid(...))` to float32
+    round-off (the tanh within 2.7e-7; tests/test_limiter.py)."""
+    from spodify.encoder.field_kernels import any_inside_off_surface, signed_limited
+
     transform = normalization_transform(mesh.vertices, settings["pad"])
-    sdf = sdf_grid(transform.apply(mesh.vertices), mesh.faces, settings["resolution"])
-    if not (sdf < 0).any():
+    dist, inside = unsigned_and_inside(transform.apply(mesh.vertices), mesh.faces, settings["resolution"])
+    if settings["limiter"] not in _KIND:
+        apply_limiter(dist[:1, :1, :1], settings["limiter"])  # raises, naming the choices
+    flat, flat_in = dist.reshape(-1), inside.reshape(-1)
+    if not any_inside_off_surface(flat, flat_in):
         raise MeshError("", f"no interior at resolution {settings['resolution']} (an open sheet, or thinner than a voxel)")
-    return apply_limiter(sdf, settings["limiter"], settings["tanh_scale"], settings["clip_value"]), transform
+    signed_limited(flat, flat_in, _KIND[settings["limiter"]], settings["tanh_scale"], settings["clip_value"], flat)
+    return dist, transform
 
 
 def encode_mesh(mesh: trimesh.Trimesh, settings: dict) -> tuple[np.ndarray, NormalizationTransform]:

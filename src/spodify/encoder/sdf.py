@@ -3,69 +3,15 @@
 Grid convention: cell centres, x_i = (i + ½)/R − ½ for i = 0..R−1 on each axis,
 array index order (x, y, z). `decode` uses the same convention.
 
-Two methods compute the same field (`sdf_grid(..., method=...)`):
-
-``"exact"`` (the reference): point-cloud-utils finds the closest triangle and
-barycentric point of every grid point and we take |p − closest point| (its own
-distance output is 0.07 % short, systematically); the sign is pcu's fast
-generalised winding number thresholded at ½ (of the repaired faces under the default
-rule, see 3. below). Simple and slow (docs/performance.md has its cost at 256³).
-(Where pcu's closest triangle is degenerate its
-barycentrics are NaN; that triangle's distance is then measured here, as a segment.)
-
-``"fast"`` (the default), in three parts, the first two compiled with numba
-(`spodify.encoder.sdf_kernels`) and threaded over slabs of the grid:
-
-1. *Narrow band, exact.* Every voxel within ``band`` voxels (default 2) of a
-   triangle gets its exact distance (float64): each triangle visits the voxels of
-   its bounding box grown by the band, restricted to the slab |n·(p − a)| ≤ band
-   along its dominant normal axis, and keeps the exact point–triangle distance
-   where it is the smallest so far. Every voxel within the band is visited by every
-   triangle within the band of it, so its value is the exact minimum.
-2. *Far field, closest-triangle propagation.* Every other voxel holds a triangle
-   and its exact distance to that triangle (an upper bound of the true distance,
-   attained by a real triangle — never an interpolated value). The coarsest grid
-   of the pyramid R, R/2, …, the finest with cells × faces ≤ 2²⁴ (but at least
-   16³), is exact everywhere: brute force over Morton-sorted groups of 32
-   triangles, pruned by bounding spheres (this is what resolves concave foci such
-   as a sphere's centre, where no neighbour holds the right triangle). Each finer
-   grid starts from the triangles of the grid of half its size (one-voxel band
-   there), every triangle also seeds the voxel at its centroid, then forward and
-   backward passes along x, y and z let each voxel try its neighbour's triangle,
-   until nothing changes (at most 3 rounds). A voxel only
-   re-tries a neighbour whose triangle changed since that pass last ran (blocks of
-   8³ voxels carry change stamps, so converged regions are skipped), a bounding-
-   sphere test rejects most candidates before the exact distance, and improvements
-   below 0.03 voxels are kept but not propagated. Measured error off the band:
-   ≤ 0.24/R on CGAL's fandisk (31.7k faces), ≤ 0.1/R on a procedural chair at
-   R = 64…128, against brute force (tests/test_sdf.py, benchmarks/encode.py); the
-   spec is 1/(4R). This is an empirical bound, not a proof: propagation along grid
-   axes can in principle miss the closest triangle behind a concave focus.
-3. *Sign (rule ``"repaired"``, the default; docs/encoder.md "Sign").* Vertices at
-   identical positions are merged (a triangle soup becomes the surface it came from);
-   each part connected through edges used by exactly two faces is oriented
-   consistently (breadth-first) and outward (positive signed volume), which leaves
-   a closed, consistently outward mesh untouched; inside is then the exact
-   generalised winding number > ½, computed without evaluating it on the grid:
-   the mesh is closed algebraically (its boundary edges, whose directed uses do not
-   cancel, are chained into loops, each capped by a fan from its centroid, C). For
-   the closed chain S + C the winding number is an integer and equals a signed
-   crossing count along grid lines, computed robustly (Sunday's edge rule with a
-   canonical edge orientation makes shared edges and vertices count exactly once).
-   Then w_S = n − w_C: the caps' w_C only matters where a bound says |w_C| could
-   reach ½ (else inside ⟺ n ≥ 1), and there (compiled, `sdf_kernels.caps_inside`)
-   groups of cap triangles enter exactly when near, as dipoles with a rigorous error
-   bar when far, and every cap exactly where the bars leave the decision open. For
-   a watertight mesh there are no caps and no winding number is ever evaluated.
-   Other rules, for measurement: ``"winding"`` (the faces as given, w > ½: drops
-   inward parts), ``"abs"`` (|w| > ½), ``"flood"`` (outside = cells reachable from the
-   border through cells > ½ voxel from the surface: leaks through holes). Never ray
-   parity on an open mesh.
+`sdf_grid(..., method=...)`: ``"fast"`` (the default: exact narrow band, closest-triangle
+propagation beyond it, sign from the repaired mesh's winding number; compiled in
+`spodify.encoder.sdf_kernels`) or ``"exact"`` (point-cloud-utils' closest points, the
+reference). How each works, its error bounds and the sign rules: docs/encoder.md,
+"How the SDF is computed".
 """
 
 from __future__ import annotations
 
-import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 
@@ -80,6 +26,7 @@ __all__ = [
     "unsigned_distance",
     "signed_distance",
     "sdf_grid",
+    "unsigned_and_inside",
     "unsigned_distance_grid",
     "inside_grid",
     "repair_orientation",
@@ -196,11 +143,21 @@ def sdf_grid(
         return d.reshape(R, R, R).astype(np.float32)
     if method != "fast":
         raise ValueError(f"unknown SDF method {method!r}; expected 'fast' or 'exact'")
-    v, f = _check_mesh(vertices, faces)
-    dist = unsigned_distance_grid(v, f, R, band=band, workers=workers)
-    inside = inside_grid(v, f, R, sign=sign, workers=workers, distance=dist)
-    np.negative(dist, out=dist, where=inside)
+    from spodify.encoder.field_kernels import signed_limited
+
+    dist, inside = unsigned_and_inside(vertices, faces, R, band=band, workers=workers, sign=sign)
+    signed_limited(dist.reshape(-1), inside.reshape(-1), 2, 1.0, 0.0, dist.reshape(-1))
     return dist
+
+
+def unsigned_and_inside(
+    vertices: np.ndarray, faces: np.ndarray, resolution: int, band: float = BAND_VOXELS, workers: int | None = None, sign: str = "repaired"
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two halves of the fast `sdf_grid`: the unsigned distance, float32 (R, R, R), and the
+    inside test, bool (R, R, R) (`encode_mesh` applies the sign with the limiter, in one pass)."""
+    v, f = _check_mesh(vertices, faces)
+    dist = unsigned_distance_grid(v, f, resolution, band=band, workers=workers)
+    return dist, inside_grid(v, f, resolution, sign=sign, workers=workers, distance=dist)
 
 
 def _check_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -318,8 +275,75 @@ def unsigned_distance_grid(vertices: np.ndarray, faces: np.ndarray, resolution: 
     exact_at = R  # the brute-force grid: the finest level of R, R/2, R/4, … within budget
     while exact_at % 2 == 0 and exact_at > 16 and exact_at**3 * len(f) > _EXACT_BUDGET:
         exact_at //= 2
-    D2, _ = _udf_level(fr, fr.table(np.float64), _spheres(fr), R, band, W, exact_at=exact_at)
-    return np.sqrt(D2).astype(np.float32).reshape((int(resolution),) * 3)
+    if _FAR_FIELD == "sweeps":
+        D2, _ = _udf_level(fr, fr.table(np.float64), _spheres(fr), R, band, W, exact_at=exact_at)
+        return np.sqrt(D2).astype(np.float32).reshape((R,) * 3)
+    return _far_field_from_coarse(fr, R, band, W, exact_at).reshape((R,) * 3)
+
+
+# The far field beyond the exact band (docs/encoder.md "How the SDF is computed"): "coarse8" (the
+# default, encoder version 5): the levels below R start each cell from the nearest of the triangles of
+# the 8 coarser cells around it, then sweep; the last level R takes those 8 cells' triangles and runs no
+# sweep, and where all 8 share one triangle and lie ≥ _INTERP_FROM voxels away, interpolates their
+# distances. "sweeps" (encoder versions 3–4, kept for measurement): every level starts from its parent
+# cell's triangle and sweeps.
+_FAR_FIELD = "coarse8"
+_LOWER_SWEEPS = 1  # rounds of sweeps on the levels below R (more measured no better)
+_WIDE_FROM = 4  # a block whose 8 coarse cells hold this many distinct triangles also tries those of the 4³ around (3: sphere 96 0.097 vs 0.125 voxels, +0.04 s at 256³)
+_INTERP_FROM = 6.0  # voxels: one shared triangle and all 8 coarse distances ≥ this → interpolate (error ≤ 0.125 voxels)
+
+
+def _far_field_from_coarse(fr: "_Frames", R: int, band: float, W: int, exact_at: int) -> np.ndarray:
+    """Distances (R³,) float32 of the R-grid: exact within `band` voxels; the levels below R
+    as in `_udf_level` but each started from the 8 coarse cells around a cell (`from_coarse8`);
+    the last level from its coarser grid alone, without sweeps (`sdf_kernels.from_coarse8`)."""
+    from spodify.encoder import sdf_kernels as K
+
+    tab = fr.table(np.float64)
+    sph = _spheres(fr)
+    if R <= exact_at or R % 2:
+        D2, _ = _udf_level(fr, tab, sph, R, band, W, exact_at=R)
+        return np.sqrt(D2).astype(np.float32)
+    D2c, Tc = _udf_level(fr, tab, sph, R // 2, band, W, exact_at=exact_at, start8=True)
+    Dc = np.sqrt(D2c).astype(np.float32)
+    del D2c
+    D, T = _band_level(fr, tab, R, band, W, want_t=False)
+    parallel = W > 1 and R >= 128
+    Rc = R // 2
+    skip = np.empty((Rc + 1,) * 3, np.bool_)
+    K.interpolated_blocks(Dc.reshape((Rc,) * 3), Tc.reshape((Rc,) * 3), np.float32(_INTERP_FROM / R), skip)
+    (K.from_coarse8 if parallel else K.from_coarse8_serial)(tab, sph, Dc, Tc, Rc, D, T, R, skip, True, _WIDE_FROM)
+    del Tc
+    a = np.empty((Rc * Rc, R), np.float32)  # the trilinear upsampling of Dc, axis by axis, merged into D
+    K.upsample_last(Dc.reshape(Rc * Rc, Rc), a)
+    b = np.empty((Rc, R, R), np.float32)
+    K.upsample_mid(a.reshape(Rc, Rc, R), b)
+    del a
+    K.upsample_merge(b.reshape(Rc, R * R), D.reshape(R, R * R))
+    return D
+
+
+def _band_level(
+    fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, want_t: bool = True, dtype=np.float32
+) -> tuple[np.ndarray, np.ndarray]:
+    """The exact band of the R-grid: squared distances (R³,) of `dtype`, inf off the band, and
+    closest triangles (R³,) int32, −1 off the band (a (0,) array when not `want_t`). Sets
+    numba's threads to W where the grid is large enough to run the threaded kernels."""
+    from spodify.encoder import sdf_kernels as K
+
+    r = max(float(band), 0.5) * (1.0 / R) * (1.0 + 1e-6)  # as written before: the same bits
+    parallel = W > 1 and R >= 128  # thread hand-offs cost more than they save on small grids
+    if parallel:
+        import numba
+
+        numba.set_num_threads(min(W, numba.config.NUMBA_NUM_THREADS))
+    lo = np.clip(np.ceil((fr.s.min(1) - r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
+    hi = np.clip(np.floor((fr.s.max(1) + r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
+    D2 = np.full(R**3, np.inf, dtype)
+    T = np.full(R**3 if want_t else 0, -1, np.int32)
+    slabs = np.unique(np.linspace(0, R, min(R, 8 * W) + 1).astype(np.int64))
+    (K.band if parallel else K.band_serial)(tab, lo, hi, R, r, D2, T, slabs)
+    return D2, T
 
 
 def _spheres(fr: "_Frames") -> np.ndarray:
@@ -346,32 +370,25 @@ def _triangle_groups(fr: "_Frames", sph: np.ndarray, size: int = 32) -> tuple[np
     return order, gstart, np.concatenate([centre, radius[:, None]], 1)
 
 
-def _udf_level(fr: "_Frames", tab: np.ndarray, sph: np.ndarray, R: int, band: float, W: int, exact_at: int = 16) -> tuple[np.ndarray, np.ndarray]:
+def _udf_level(fr: "_Frames", tab: np.ndarray, sph: np.ndarray, R: int, band: float, W: int, exact_at: int = 16, start8: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(D2 (R³,) float64, T (R³,) int32) on the R-grid: exact band, start from the
     R/2 grid (recursively) above `exact_at` (exact there), closest-triangle sweeps."""
     from spodify.encoder import sdf_kernels as K
 
     h = 1.0 / R
-    r = max(float(band), 0.5) * h * (1.0 + 1e-6)
     parallel = W > 1 and R >= 128  # thread hand-offs cost more than they save on small grids
-    if parallel:
-        import numba
-
-        numba.set_num_threads(min(W, numba.config.NUMBA_NUM_THREADS))
     Tc = None
     if R > exact_at and R % 2 == 0:  # coarser grids only seed this one: a thin band does
-        _, Tc = _udf_level(fr, tab, sph, R // 2, 1.0, W, exact_at)
-    lo = np.clip(np.ceil((fr.s.min(1) - r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
-    hi = np.clip(np.floor((fr.s.max(1) + r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
-    D2 = np.full(R**3, np.inf)
-    T = np.full(R**3, -1, np.int32)
-    slabs = np.unique(np.linspace(0, R, min(R, 8 * W) + 1).astype(np.int64))
-    (K.band if parallel else K.band_serial)(tab, lo, hi, R, r, D2, T, slabs)
+        D2c, Tc = _udf_level(fr, tab, sph, R // 2, 1.0 if not start8 else band, W, exact_at, start8)
+    D2, T = _band_level(fr, tab, R, band, W, dtype=np.float64)
     fixed = np.isfinite(D2)
     coarsest = Tc is None
     if not coarsest:
-        (K.from_coarse if parallel else K.from_coarse_serial)(tab, Tc, R // 2, D2, T, fixed, R)
-        del Tc
+        if start8:  # the nearest of the 8 coarse cells' triangles around each cell
+            (K.from_coarse8 if parallel else K.from_coarse8_serial)(tab, sph, D2c, Tc, R // 2, D2, T, R, np.zeros((0, 0, 0), np.bool_), False, _WIDE_FROM)
+        else:
+            (K.from_coarse if parallel else K.from_coarse_serial)(tab, Tc, R // 2, D2, T, fixed, R)
+        del Tc, D2c
     # every triangle seeds the cell nearest its centroid (so no part is ever missed,
     # and a mesh whose band holds no cell still propagates)
     c = np.clip(np.floor((fr.s.mean(1) + 0.5) * R), 0, R - 1).astype(np.int64)
@@ -392,7 +409,7 @@ def _udf_level(fr: "_Frames", tab: np.ndarray, sph: np.ndarray, R: int, band: fl
     sweep = K.sweep if parallel else K.sweep_serial
     last = {}
     P = 0
-    for _ in range(1 if coarsest else _SWEEP_CYCLES):
+    for _ in range(1 if coarsest else (_LOWER_SWEEPS if start8 else _SWEEP_CYCLES)):
         changed = 0
         for axis in (0, 1, 2):
             for forward in (True, False):
@@ -483,9 +500,10 @@ def _closed_chain(v: np.ndarray, f: np.ndarray, repair: bool = False) -> tuple[n
     return _close(V, ff)
 
 
-def _close(V: np.ndarray, ff: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """The caps of `_closed_chain` for merged faces ff."""
-    nv = len(V)
+def _boundary_edges(ff: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """The directed boundary edges (src, dst) of merged faces ff over nv vertices: each undirected
+    edge's net use (+1 per use as lo → hi, −1 per hi → lo), repeated |net| times in its net direction;
+    empty where every edge is used once each way (a closed surface)."""
     E = np.stack([ff, np.roll(ff, -1, axis=1)], -1).reshape(-1, 2)
     lo, hi = E.min(1), E.max(1)
     sgn = np.where(E[:, 0] < E[:, 1], 1, -1)
@@ -493,12 +511,17 @@ def _close(V: np.ndarray, ff: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     net = np.zeros(len(uk), np.int64)
     np.add.at(net, inv2.reshape(-1), sgn)
     nz = np.flatnonzero(net)
-    if len(nz) == 0:
-        return V, ff, 0
     blo, bhi, bn = uk[nz] // nv, uk[nz] % nv, net[nz]
     mult = np.abs(bn)
-    src = np.repeat(np.where(bn > 0, blo, bhi), mult)
-    dst = np.repeat(np.where(bn > 0, bhi, blo), mult)
+    return np.repeat(np.where(bn > 0, blo, bhi), mult), np.repeat(np.where(bn > 0, bhi, blo), mult)
+
+
+def _close(V: np.ndarray, ff: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The caps of `_closed_chain` for merged faces ff."""
+    nv = len(V)
+    src, dst = _boundary_edges(ff, nv)
+    if len(src) == 0:
+        return V, ff, 0
     loops = _edge_cycles(src, dst, nv)
     caps = []
     apex = []
@@ -511,6 +534,36 @@ def _close(V: np.ndarray, ff: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     return V, np.concatenate([ff, C]), len(C)
 
 
+def _close_balanced(V: np.ndarray, ff: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+    """Caps like `_close`'s, but each boundary loop p_0 … p_{L−1} triangulated by
+    balanced diagonals instead of a fan: (p_a, p_m, p_b) with m = ⌊(a + b)/2⌋,
+    recursively on (a, m) and (m, b), from (0, L − 1). Same boundary (the diagonals
+    cancel), no new vertex, L − 2 triangles, and each as compact as its span of the
+    loop (a fan's are as long as the loop is wide), which is what a tree over the caps
+    needs. Returns (V, T, ncap, loop id of every cap triangle)."""
+    nv = len(V)
+    src, dst = _boundary_edges(ff, nv)
+    if len(src) == 0:
+        return V, ff, 0, np.zeros(0, np.int64)
+    loops = _edge_cycles(src, dst, nv)
+    walk = np.concatenate([src[lp] for lp in loops])  # p_i of every loop, loops one after another
+    length = np.array([len(lp) for lp in loops], np.int64)
+    first = np.r_[0, np.cumsum(length)[:-1]]
+    a, b, lid = first.copy(), first + length - 1, np.arange(len(loops))
+    tris, ids = [], []
+    while len(a):
+        keep = b - a >= 2
+        a, b, lid = a[keep], b[keep], lid[keep]
+        m = (a + b) // 2
+        tris.append(np.stack([walk[b], walk[m], walk[a]], 1))  # reversed: the caps undo S's boundary
+        ids.append(lid)
+        a, b, lid = np.r_[a, m], np.r_[m, b], np.r_[lid, lid]
+    C = np.concatenate(tris)
+    L = np.concatenate(ids)
+    o = np.argsort(L, kind="stable")
+    return V, np.concatenate([ff, C[o]]), len(C), L[o]
+
+
 def _edge_cycles(src: np.ndarray, dst: np.ndarray, nv: int) -> list[np.ndarray]:
     """Split a balanced set of directed edges (in-degree = out-degree everywhere)
     into closed walks; returns lists of edge indices."""
@@ -518,7 +571,7 @@ def _edge_cycles(src: np.ndarray, dst: np.ndarray, nv: int) -> list[np.ndarray]:
     first = np.searchsorted(src[order], np.arange(nv + 1))
     ptr = first[:-1].copy()
     used = np.zeros(len(src), bool)
-    srcl, dstl, orderl, ptrl, usedl, endl = src.tolist(), dst.tolist(), order.tolist(), ptr.tolist(), used.tolist(), first[1:].tolist()
+    srcl, dstl, orderl, ptrl, usedl = src.tolist(), dst.tolist(), order.tolist(), ptr.tolist(), used.tolist()
     loops = []
     for e0 in orderl:
         if usedl[e0]:
@@ -560,7 +613,7 @@ def _cap_groups(caps: np.ndarray, loop: np.ndarray, size: int = 16) -> tuple[np.
     return np.ascontiguousarray(caps.reshape(-1, 9)), gstart, np.concatenate([gc, grad[:, None]], 1), garea, gvec
 
 
-def _inside_with_caps(n: np.ndarray, caps: np.ndarray, loop: np.ndarray, R: int, absolute: bool = False, workers: int = 1, block: int = 8) -> np.ndarray:
+def _inside_with_caps(n: np.ndarray, caps: np.ndarray, loop: np.ndarray, R: int, absolute: bool = False, workers: int = 1, block: int = 8, method: str = "groups") -> np.ndarray:
     """inside ⟺ n − w_C > ½ (``absolute``: |n − w_C| > ½), w_C the winding number of the
     caps (K, 3, 3) of the loops `loop` (K,) (`_close` order),
     evaluated (compiled) only in blocks of `block`³ cells where the bound
@@ -570,8 +623,10 @@ def _inside_with_caps(n: np.ndarray, caps: np.ndarray, loop: np.ndarray, R: int,
     from spodify.encoder import sdf_kernels as K
 
     inside = (np.abs(n) >= 1) if absolute else (n >= 1)
+    if method == "tree":
+        return _inside_with_cap_tree(n, caps, inside, R, absolute=absolute, workers=workers)
     tri, gstart, gsph, garea, gvec = _cap_groups(caps, loop)
-    flat_n = np.ascontiguousarray(n.reshape(-1))
+    flat_n = np.ascontiguousarray(n.reshape(-1), dtype=np.int32)  # one compiled signature for every mesh size
     flat_in = inside.reshape(-1)
     parallel = workers > 1 and R >= 64
     if parallel:
@@ -579,6 +634,58 @@ def _inside_with_caps(n: np.ndarray, caps: np.ndarray, loop: np.ndarray, R: int,
 
         numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
     (K.caps_inside if parallel else K.caps_inside_serial)(tri, gsph, gstart, garea, gvec, flat_n, flat_in, R, min(block, R), absolute)
+    return inside
+
+
+# How the caps' winding number is evaluated (docs/performance.md, "Open meshes"): "groups" (per 8³
+# block and per cell, a bound over groups of 16 fan triangles, exact near, dipoles far), "tree"
+# (balanced-diagonal caps in a Barnes–Hut tree, decided block by block where the tree's interval
+# allows), or "auto": the tree where the loops are long (≥ _CAP_TREE_MIN_PER_LOOP cap triangles per
+# loop on average: fans as wide as a CAD part, where the tree measured 1.3–1.6× faster), else the
+# groups (many small holes, where the groups measured 2–4× faster). Every method gives the exact
+# decision (the same cells, tested).
+_CAPS_METHOD = "auto"
+_CAP_TREE_MIN_PER_LOOP = 16
+_CAP_THETA = 0.3  # a cap-tree node enters as a dipole where (ρ + r_block) ≤ θ · (its gap)
+_CAP_TINY = 1e-6  # a node whose |w| bound over a block is below this enters as that bound
+_CAP_LOOSE = 1.0 / 64  # a node whose |w| bound is below this may enter as that bound (a second pass at a cell without)
+_CAP_STATS: dict = {}  # the last call's counts: caps, tree nodes, cells evaluated one by one, of them summed over every cap
+
+
+def _cap_tree(caps: np.ndarray) -> tuple[np.ndarray, ...]:
+    """`sdf_kernels.cap_tree` of the cap triangles (K, 3, 3) in a Morton order of their centroids."""
+    from spodify.encoder import sdf_kernels as K
+
+    tri = np.ascontiguousarray(caps.reshape(-1, 9), dtype=np.float64)
+    c = caps.mean(1)
+    lo, span = c.min(0), np.maximum(np.ptp(c, axis=0).max(), 1e-300)
+    q = np.clip(((c - lo) / span * 1023).astype(np.int64), 0, 1023)
+    code = np.zeros(len(q), np.int64)
+    for b in range(10):
+        for a in range(3):
+            code |= ((q[:, a] >> b) & 1) << (3 * b + a)
+    order = np.argsort(code, kind="stable").astype(np.int64)
+    return (tri,) + K.cap_tree(tri, order)
+
+
+def _inside_with_cap_tree(n: np.ndarray, caps: np.ndarray, inside: np.ndarray, R: int, absolute: bool = False, workers: int = 1) -> np.ndarray:
+    """`_inside_with_caps` through a tree over the caps (`sdf_kernels.caps_inside_tree`):
+    blocks of cells are decided at once where the tree's interval for w_C fixes every
+    cell's decision, split where it does not; single cells take the tree's value where
+    its error bar cannot change the decision, else the sum over every cap (the exact
+    decision, as before)."""
+    from spodify.encoder import sdf_kernels as K
+
+    tri, st, rng, kid, sph, area, vec = _cap_tree(caps)
+    flat_n = np.ascontiguousarray(n.reshape(-1), dtype=np.int32)  # one compiled signature for every mesh size
+    flat_in = inside.reshape(-1)
+    parallel = workers > 1 and R >= 64
+    if parallel:
+        import numba
+
+        numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
+    c = (K.caps_inside_tree if parallel else K.caps_inside_tree_serial)(tri, st, rng, kid, sph, area, vec, flat_n, flat_in, R, _CAP_THETA, _CAP_TINY, _CAP_LOOSE, absolute)
+    _CAP_STATS.update(caps=len(tri), nodes=len(sph), cells=int(c) & 0xFFFFFFFF, exact_cells=int(c) >> 32)
     return inside
 
 
@@ -692,13 +799,26 @@ def inside_grid(
     V, ff = _merge(v, f)
     if sign == "repaired":
         ff, _ = repair_orientation(V, ff)
-    V, T, ncap = _close(V, ff)
+    method = _CAPS_METHOD
+    if method == "auto":
+        method = "groups"
+        V2, T2, ncap2 = _close(V, ff)
+        if ncap2:  # long loops (fans as wide as a CAD part's seam): the tree wins; many small holes: the groups
+            loops = len(V2) - len(V)
+            method = "tree" if ncap2 >= _CAP_TREE_MIN_PER_LOOP * loops else "groups"
+    if method == "tree":
+        V, T, ncap, _ = _close_balanced(V, ff)
+    else:
+        V, T, ncap = (V2, T2, ncap2) if _CAPS_METHOD == "auto" else _close(V, ff)
     n = _crossing_count(V, T, R)
     absolute = sign == "abs"
     if ncap == 0:
         return (np.abs(n) >= 1) if absolute else (n >= 1)
     capT = T[len(T) - ncap :]
-    return _inside_with_caps(n, V[capT], capT[:, 2], R, absolute=absolute, workers=W)
+    if method == "tree":
+        inside = (np.abs(n) >= 1) if absolute else (n >= 1)
+        return _inside_with_cap_tree(n, V[capT], inside, R, absolute=absolute, workers=W)
+    return _inside_with_caps(n, V[capT], capT[:, 2], R, absolute=absolute, workers=W, method="groups")
 
 
 def _flood_inside(distance: np.ndarray) -> np.ndarray:

@@ -82,6 +82,7 @@ def _band_slab(tab, lo, hi, R, r, D2, T, x0, x1) -> None:
     r2 = r * r
     F = tab.shape[0]
     RR = R * R
+    has_t = T.shape[0] > 0  # (0,): distances only (the last level of the far field from points)
     for t in range(F):
         a0 = max(lo[t, 0], x0)
         a1 = min(hi[t, 0], x1 - 1)
@@ -158,7 +159,8 @@ def _band_slab(tab, lo, hi, R, r, D2, T, x0, x1) -> None:
                         idx = base + iw * sw
                         if d < D2[idx]:
                             D2[idx] = d
-                            T[idx] = t
+                            if has_t:
+                                T[idx] = t
 
 
 @nb.njit(parallel=True, **_JIT)
@@ -554,3 +556,662 @@ def orient_faces(nf: int, adj_start: np.ndarray, adj_face: np.ndarray, adj_flip:
                     tail += 1
         c += 1
     return flip, comp
+
+
+# --------------------------------------------------------------------------- #
+# sign: the caps' winding number through a tree (Barnes–Hut, dual over cell blocks)
+# --------------------------------------------------------------------------- #
+_CAP_LEAF = 2  # cap triangles per leaf of the cap tree
+_CAP_TOP = 16  # edge of the top cell blocks (one task each)
+
+
+@nb.njit(**_JIT)
+def cap_tree(tri: np.ndarray, order: np.ndarray) -> tuple:
+    """A binary tree over the cap triangles tri (K, 9), taken in `order` (a Morton
+    order of their centroids): nodes cover contiguous ranges of that order, halved
+    until ≤ `_CAP_LEAF` triangles. Returns (sorted triangles (K, 9), node ranges
+    (N, 2), children (N, 2) (−1: a leaf), bounding spheres (N, 4) of the nodes'
+    vertices, areas (N,), vector areas (N, 3)); node 0 is the root."""
+    K = tri.shape[0]
+    st = np.empty((K, 9))
+    for q in range(K):
+        st[q] = tri[order[q]]
+    cap = 2 * K + 1  # every leaf holds at least one triangle
+    rng = np.empty((cap, 2), np.int64)
+    kid = np.full((cap, 2), -1, np.int64)
+    sph = np.empty((cap, 4))
+    area = np.empty(cap)
+    vec = np.empty((cap, 3))
+    rng[0, 0] = 0
+    rng[0, 1] = K
+    N = 1
+    stack = np.empty(cap, np.int64)
+    stack[0] = 0
+    top = 1
+    while top > 0:
+        top -= 1
+        k = stack[top]
+        a = rng[k, 0]
+        b = rng[k, 1]
+        lo = np.full(3, math.inf)
+        hi = np.full(3, -math.inf)
+        A = 0.0
+        vx = 0.0
+        vy = 0.0
+        vz = 0.0
+        for q in range(a, b):
+            for c in range(3):
+                for d in range(3):
+                    x = st[q, 3 * c + d]
+                    if x < lo[d]:
+                        lo[d] = x
+                    if x > hi[d]:
+                        hi[d] = x
+            ux = st[q, 3] - st[q, 0]
+            uy = st[q, 4] - st[q, 1]
+            uz = st[q, 5] - st[q, 2]
+            wx = st[q, 6] - st[q, 0]
+            wy = st[q, 7] - st[q, 1]
+            wz = st[q, 8] - st[q, 2]
+            cx = 0.5 * (uy * wz - uz * wy)
+            cy = 0.5 * (uz * wx - ux * wz)
+            cz = 0.5 * (ux * wy - uy * wx)
+            vx += cx
+            vy += cy
+            vz += cz
+            A += math.sqrt(cx * cx + cy * cy + cz * cz)
+        ox = 0.5 * (lo[0] + hi[0])
+        oy = 0.5 * (lo[1] + hi[1])
+        oz = 0.5 * (lo[2] + hi[2])
+        rr = 0.0
+        for q in range(a, b):
+            for c in range(3):
+                dx = st[q, 3 * c] - ox
+                dy = st[q, 3 * c + 1] - oy
+                dz = st[q, 3 * c + 2] - oz
+                rr = max(rr, dx * dx + dy * dy + dz * dz)
+        sph[k, 0] = ox
+        sph[k, 1] = oy
+        sph[k, 2] = oz
+        sph[k, 3] = math.sqrt(rr) * (1.0 + 1e-9) + 1e-12
+        area[k] = A * (1.0 + 1e-9)
+        vec[k, 0] = vx
+        vec[k, 1] = vy
+        vec[k, 2] = vz
+        if b - a > _CAP_LEAF:
+            m = (a + b) // 2
+            for s in range(2):
+                c = N
+                N += 1
+                rng[c, 0] = a if s == 0 else m
+                rng[c, 1] = m if s == 0 else b
+                kid[k, s] = c
+                stack[top] = c
+                top += 1
+    return st, rng[:N].copy(), kid[:N].copy(), sph[:N].copy(), area[:N].copy(), vec[:N].copy()
+
+
+@nb.njit(inline="always", **_JIT)
+def _leaf_sum(st, rng, k, px, py, pz) -> float:
+    s = 0.0
+    for t in range(rng[k, 0], rng[k, 1]):
+        s += _half_solid_angle(st, t, px, py, pz)
+    return s
+
+
+@nb.njit(inline="always", **_JIT)
+def _tree_frame(st, rng, kid, sph, area, vec, lst, off, cnt, out, px, py, pz, rb, theta, tiny, loose, work, res) -> int:
+    """One cell block (ball (p, rb); rb = 0: a single cell centre) against the node
+    list lst[off:off + cnt]: nodes far enough, (ρ + rb) ≤ θ (d − ρ − rb), enter as
+    their dipole at p with the error bar A (ρ + rb) / (2π (d − ρ − rb)³) (the kernel's
+    gradient is at most 2/|y|³ and source and target move by at most ρ + rb); nodes
+    whose bound A / (4π e²) is below `tiny` enter as that bound; the others are
+    opened; their leaves are summed exactly at a single cell, or handed down.
+    res[0] += the approximate w, res[1] += its error bar, res[2] += the tiny bounds.
+    Writes the frontier (accepted and handed-down nodes) to lst[out:]; returns its
+    length, negated − 1 when a leaf was handed down (the block must be split)."""
+    inv4pi = 1.0 / (4.0 * math.pi)
+    inv2pi = 1.0 / (2.0 * math.pi)
+    n_out = 0
+    opened = False
+    w = 0.0
+    bar = 0.0
+    tb = 0.0
+    lb = 0.0
+    for q in range(cnt):
+        top = 0
+        work[0] = lst[off + q]
+        top = 1
+        while top > 0:
+            top -= 1
+            k = work[top]
+            dx = sph[k, 0] - px
+            dy = sph[k, 1] - py
+            dz = sph[k, 2] - pz
+            D = math.sqrt(dx * dx + dy * dy + dz * dz)
+            rho = sph[k, 3] + rb
+            e = D - rho
+            if e > 0.0:
+                bnd = min(0.5 * (rng[k, 1] - rng[k, 0]), area[k] * inv4pi / (e * e))
+                if bnd < tiny:
+                    tb += bnd
+                    continue
+                if bnd < loose and lb + bnd < 8.0 * loose:  # small enough to enter as its bound alone
+                    lb += bnd
+                    bar += bnd
+                    lst[out + n_out] = k
+                    n_out += 1
+                    continue
+                if rho <= theta * e:
+                    w += (vec[k, 0] * dx + vec[k, 1] * dy + vec[k, 2] * dz) * inv4pi / (D * D * D)
+                    bar += area[k] * rho * inv2pi / (e * e * e)
+                    lst[out + n_out] = k
+                    n_out += 1
+                    continue
+            if kid[k, 0] >= 0:
+                work[top] = kid[k, 0]
+                work[top + 1] = kid[k, 1]
+                top += 2
+            elif rb == 0.0:
+                w += _leaf_sum(st, rng, k, px, py, pz) * inv2pi
+            else:
+                lst[out + n_out] = k
+                n_out += 1
+                opened = True
+    res[0] += w
+    res[1] += bar
+    res[2] += tb
+    return -n_out - 1 if opened else n_out
+
+
+@nb.njit(inline="always", **_JIT)
+def _tree_bound(rng, kid, sph, area, lst, off, cnt, px, py, pz, rb, limit, work) -> float:
+    """An upper bound of |w_C| over the ball (p, rb) from the node list lst[off:off + cnt]
+    (Σ min(count/2, A / (4π e²)), nodes opened only where e ≤ 0); stops once ≥ limit."""
+    inv4pi = 1.0 / (4.0 * math.pi)
+    total = 0.0
+    for q in range(cnt):
+        work[0] = lst[off + q]
+        top = 1
+        while top > 0:
+            top -= 1
+            k = work[top]
+            dx = sph[k, 0] - px
+            dy = sph[k, 1] - py
+            dz = sph[k, 2] - pz
+            e = math.sqrt(dx * dx + dy * dy + dz * dz) - sph[k, 3] - rb
+            cap = 0.5 * (rng[k, 1] - rng[k, 0])
+            if e > 0.0:
+                total += min(cap, area[k] * inv4pi / (e * e))
+            elif kid[k, 0] >= 0:
+                work[top] = kid[k, 0]
+                work[top + 1] = kid[k, 1]
+                top += 2
+            else:
+                total += cap
+            if total >= limit:
+                return total
+    return total
+
+
+@nb.njit(inline="always", **_JIT)
+def _cap_cell(tri, st, rng, kid, sph, area, vec, lst, off, cnt, out, n, inside, R, i, j, k, bar0, theta, tiny, loose, absolute, work, res) -> int:
+    """The decision n − w_C > ½ (or |·| > ½) at one cell, exact: the tree's
+    approximation where its error bar cannot change it, else every cap triangle."""
+    h = 1.0 / R
+    px = (i + 0.5) * h - 0.5
+    py = (j + 0.5) * h - 0.5
+    pz = (k + 0.5) * h - 0.5
+    idx = (i * R + j) * R + k
+    if bar0 + _tree_bound(rng, kid, sph, area, lst, off, cnt, px, py, pz, 0.0, 0.49, work) < 0.49:
+        return 0  # |w_C| < ½ here: n alone decides (`inside` holds that already)
+    tol = 1e-9
+    res[0] = 0.0
+    res[1] = 0.0
+    res[2] = bar0
+    _tree_frame(st, rng, kid, sph, area, vec, lst, off, cnt, out, px, py, pz, 0.0, theta, tiny, loose, work, res)
+    x = n[idx] - res[0]
+    if _margin(x, absolute) <= (res[1] + res[2]) * (1.0 + tol) + tol and loose > 0.0:
+        res[0] = 0.0  # again, no node by its bound alone and tighter dipoles
+        res[1] = 0.0
+        res[2] = bar0
+        _tree_frame(st, rng, kid, sph, area, vec, lst, off, cnt, out, px, py, pz, 0.0, 0.25 * theta, tiny, 0.0, work, res)
+        x = n[idx] - res[0]
+    if _margin(x, absolute) <= (res[1] + res[2]) * (1.0 + tol) + tol:
+        s = 0.0  # the bars leave it open: every cap triangle, exactly (in `_close` order)
+        for t in range(tri.shape[0]):
+            s += _half_solid_angle(tri, t, px, py, pz)
+        x = n[idx] - s / (2.0 * math.pi)
+        inside[idx] = _decide(x, absolute)
+        return 1
+    inside[idx] = _decide(x, absolute)
+    return 0
+
+
+@nb.njit(**_JIT)
+def _cap_top_block(tri, st, rng, kid, sph, area, vec, n, inside, R, blk, theta, tiny, loose, absolute) -> int:
+    """Depth-first over the octree of one top block of `_CAP_TOP`³ cells: a block is
+    decided at once where the tree's interval for w_C fixes every cell's decision,
+    else split (at 2³, cell by cell). Returns the cells evaluated one by one."""
+    S = _CAP_TOP
+    nbk = (R + S - 1) // S
+    N = sph.shape[0]
+    depth = 1
+    while (1 << (depth - 1)) < S:
+        depth += 1
+    lst = np.empty(N * (depth + 2) + 1, np.int64)
+    work = np.empty(N + 2, np.int64)
+    res = np.zeros(3)
+    # frames: i0, j0, k0, size, in_off, in_cnt, out_off, out_cnt, next child; bar0 per frame
+    fr = np.empty((depth + 1, 9), np.int64)
+    fbar = np.empty(depth + 1)
+    h = 1.0 / R
+    tol = 1e-9
+    lst[0] = 0
+    fr[0, 0] = (blk // (nbk * nbk)) * S
+    fr[0, 1] = ((blk // nbk) % nbk) * S
+    fr[0, 2] = (blk % nbk) * S
+    fr[0, 3] = S
+    fr[0, 4] = 0
+    fr[0, 5] = 1
+    fr[0, 8] = -1
+    fbar[0] = 0.0
+    top = 1
+    cells = 0
+    fallback = 0
+    while top > 0:
+        f = top - 1
+        i0 = fr[f, 0]
+        j0 = fr[f, 1]
+        k0 = fr[f, 2]
+        sz = fr[f, 3]
+        i1 = min(R, i0 + sz)
+        j1 = min(R, j0 + sz)
+        k1 = min(R, k0 + sz)
+        if fr[f, 8] == -1:
+            # the block's ball: the box of its cell centres
+            cx = 0.5 * (i0 + i1) * h - 0.5
+            cy = 0.5 * (j0 + j1) * h - 0.5
+            cz = 0.5 * (k0 + k1) * h - 0.5
+            rb = 0.5 * h * math.sqrt((i1 - i0 - 1) ** 2 + (j1 - j0 - 1) ** 2 + (k1 - k0 - 1) ** 2) * (1.0 + 1e-9)
+            out = fr[f, 4] + fr[f, 5]
+            if fbar[f] + _tree_bound(rng, kid, sph, area, lst, fr[f, 4], fr[f, 5], cx, cy, cz, rb, 0.49, work) < 0.49:
+                top -= 1  # |w_C| < ½ in the whole block: n alone decides
+                continue
+            res[0] = 0.0
+            res[1] = 0.0
+            res[2] = 0.0
+            m = _tree_frame(st, rng, kid, sph, area, vec, lst, fr[f, 4], fr[f, 5], out, cx, cy, cz, rb, theta, tiny, loose, work, res)
+            bar0 = fbar[f] + res[2]
+            split = m < 0
+            cnt = -m - 1 if split else m
+            if not split:
+                w = res[0]
+                bar = res[1] + bar0
+                open_ = 0
+                for i in range(i0, i1):
+                    for j in range(j0, j1):
+                        for k in range(k0, k1):
+                            idx = (i * R + j) * R + k
+                            x = n[idx] - w
+                            if absolute:  # |x| > ½ over [x − bar, x + bar], or |x| < ½ over all of it
+                                if x - bar > 0.5 + tol + bar * tol or x + bar < -0.5 - tol - bar * tol:
+                                    inside[idx] = True
+                                elif x - bar > -0.5 + tol + bar * tol and x + bar < 0.5 - tol - bar * tol:
+                                    inside[idx] = False
+                                else:
+                                    open_ += 1
+                            else:
+                                if x - bar > 0.5 + tol + bar * tol:
+                                    inside[idx] = True
+                                elif x + bar < 0.5 - tol - bar * tol:
+                                    inside[idx] = False
+                                else:
+                                    open_ += 1
+                split = open_ > 0
+            if not split:
+                top -= 1
+                continue
+            if sz <= 2:
+                for i in range(i0, i1):
+                    for j in range(j0, j1):
+                        for k in range(k0, k1):
+                            fallback += _cap_cell(tri, st, rng, kid, sph, area, vec, lst, out, cnt, out + cnt, n, inside, R, i, j, k, bar0, theta, tiny, loose, absolute, work, res)
+                            cells += 1
+                top -= 1
+                continue
+            fr[f, 6] = out
+            fr[f, 7] = cnt
+            fr[f, 8] = 0
+            fbar[f] = bar0
+        c = fr[f, 8]
+        if c >= 8:
+            top -= 1
+            continue
+        fr[f, 8] = c + 1
+        half = sz // 2
+        ci = i0 + half * (c >> 2)
+        cj = j0 + half * ((c >> 1) & 1)
+        ck = k0 + half * (c & 1)
+        if ci >= R or cj >= R or ck >= R:
+            continue
+        g = top
+        fr[g, 0] = ci
+        fr[g, 1] = cj
+        fr[g, 2] = ck
+        fr[g, 3] = half
+        fr[g, 4] = fr[f, 6]
+        fr[g, 5] = fr[f, 7]
+        fr[g, 8] = -1
+        fbar[g] = fbar[f]
+        top += 1
+    return cells + (fallback << 32)
+
+
+@nb.njit(parallel=True, **_JIT)
+def caps_inside_tree(tri, st, rng, kid, sph, area, vec, n, inside, R, theta, tiny, loose, absolute) -> int:
+    """Correct `inside` (R³ bool, n ≥ 1 or |n| ≥ 1 on entry) for the caps through the
+    cap tree (`cap_tree`); tri (K, 9): the caps in `_close` order (the exact fallback)."""
+    nbk = (R + _CAP_TOP - 1) // _CAP_TOP
+    counts = np.zeros(nbk**3, np.int64)
+    for blk in nb.prange(nbk**3):
+        counts[blk] = _cap_top_block(tri, st, rng, kid, sph, area, vec, n, inside, R, np.int64(blk), theta, tiny, loose, absolute)
+    return counts.sum()
+
+
+@nb.njit(**_JIT)
+def caps_inside_tree_serial(tri, st, rng, kid, sph, area, vec, n, inside, R, theta, tiny, loose, absolute) -> int:
+    nbk = (R + _CAP_TOP - 1) // _CAP_TOP
+    total = 0
+    for blk in range(nbk**3):
+        total += _cap_top_block(tri, st, rng, kid, sph, area, vec, n, inside, R, blk, theta, tiny, loose, absolute)
+    return total
+
+
+# --------------------------------------------------------------------------- #
+# the last level of the far field from the grid of half its size (no sweeps)
+# --------------------------------------------------------------------------- #
+@nb.njit(inline="always", **_JIT)
+def _from_coarse8_plane(tab, sph, Dc, Tc, Rc, D, T, R, skip, final, ci, cand, wide, best8, arg8, dd) -> None:
+    """The fine cells 2I+1, 2I+2 along x (those of them in the grid) of `from_coarse8`: the
+    fine cells {2I+1, 2I+2}³ all lie between the same 8 coarse cell centres {I, I+1}³ (clipped
+    at the border), so the candidates are gathered once per 2³ fine cells."""
+    h = 1.0 / R
+    RcRc = Rc * Rc
+    ia = max(ci, 0)
+    ib = min(ci + 1, Rc - 1)
+    want_t = T.shape[0] > 0
+    for cj in range(-1, Rc):
+        ja = max(cj, 0)
+        jb = min(cj + 1, Rc - 1)
+        r00 = ia * RcRc + ja * Rc
+        r01 = ia * RcRc + jb * Rc
+        r10 = ib * RcRc + ja * Rc
+        r11 = ib * RcRc + jb * Rc
+        for ck in range(-1, Rc):
+            if final and skip[ci + 1, cj + 1, ck + 1]:
+                continue  # interpolated afterwards (`upsample_merge`)
+            ka = max(ck, 0)
+            kb = min(ck + 1, Rc - 1)
+            cand[0] = r00 + ka
+            cand[1] = r00 + kb
+            cand[2] = r01 + ka
+            cand[3] = r01 + kb
+            cand[4] = r10 + ka
+            cand[5] = r10 + kb
+            cand[6] = r11 + ka
+            cand[7] = r11 + kb
+            t0 = Tc[cand[0]]
+            uniform = True
+            for c in range(1, 8):
+                if Tc[cand[c]] != t0:
+                    uniform = False
+            nc = 1
+            if not uniform:  # the distinct triangles, nearest corner first
+                for c in range(8):
+                    cand[8 + c] = Tc[cand[c]]
+                nc = 0
+                for c in range(8):
+                    t = cand[8 + c]
+                    if t < 0:
+                        continue
+                    seen = False
+                    for q in range(nc):
+                        if cand[16 + q] == t:
+                            seen = True
+                    if not seen:
+                        cand[16 + nc] = t
+                        nc += 1
+                if nc >= wide:  # many triangles compete (a concave focus): the 4³ coarse cells around
+                    for a in range(max(ci - 1, 0), min(ci + 3, Rc)):
+                        for b in range(max(cj - 1, 0), min(cj + 3, Rc)):
+                            for e in range(max(ck - 1, 0), min(ck + 3, Rc)):
+                                t = Tc[(a * Rc + b) * Rc + e]
+                                seen = t < 0
+                                for q in range(nc):
+                                    if cand[16 + q] == t:
+                                        seen = True
+                                if not seen and nc < 64:
+                                    cand[16 + nc] = t
+                                    nc += 1
+            if uniform:
+                cand[16] = t0
+            # the 2³ fine cells: exact squared distances to every candidate, 8 cells at a time
+            x0 = (2 * ci + 1.5) * h - 0.5
+            y0 = (2 * cj + 1.5) * h - 0.5
+            z0 = (2 * ck + 1.5) * h - 0.5
+            for q in range(8):
+                best8[q] = math.inf
+                arg8[q] = -1
+            bound = math.inf  # the largest of the 8 best distances so far
+            for qq in range(nc):
+                t = cand[16 + qq]
+                if t < 0:
+                    continue
+                if bound < math.inf:  # the block's ball (centre, √3 h / 2) against the triangle's sphere
+                    cx = x0 + 0.5 * h - sph[t, 0]
+                    cy = y0 + 0.5 * h - sph[t, 1]
+                    cz = z0 + 0.5 * h - sph[t, 2]
+                    reach = math.sqrt(bound) + sph[t, 3] + 0.8660254037844387 * h
+                    if cx * cx + cy * cy + cz * cz >= reach * reach:
+                        continue
+                _tri_dist2_block(tab, t, x0, y0, z0, h, best8, arg8, dd)
+                bound = 0.0
+                for q in range(8):
+                    bound = max(bound, best8[q])
+            for q in range(8):
+                i = 2 * ci + 1 + (q >> 2)
+                j = 2 * cj + 1 + ((q >> 1) & 1)
+                k = 2 * ck + 1 + (q & 1)
+                if i < 0 or i >= R or j < 0 or j >= R or k < 0 or k >= R:
+                    continue
+                idx = (i * R + j) * R + k
+                if D[idx] < math.inf:  # the exact band
+                    continue
+                D[idx] = best8[q]
+                if want_t:
+                    T[idx] = arg8[q]
+
+
+@nb.njit(nogil=True, cache=True, error_model="numpy", fastmath={"nsz", "arcp", "contract", "reassoc"})
+def _tri_dist2_block(tab, t, x0, y0, z0, h, best8, arg8, dd) -> None:
+    """`tri_dist2` of triangle t at the 8 cell centres (x0 + a h, y0 + b h, z0 + c h), a, b, c ∈
+    {0, 1} (index 4a + 2b + c), branch-free so that the loop over the 8 vectorises (it does,
+    AVX2, measured: 1.2–1.4× the per-cell `tri_dist2`; its own fastmath flags allow FMA but no
+    inf/NaN assumptions); keeps the smaller in best8 and t in arg8 where it is smaller; dd (8,)
+    scratch."""
+    s0x = tab[t, 0]
+    s0y = tab[t, 1]
+    s0z = tab[t, 2]
+    s1x = tab[t, 3]
+    s1y = tab[t, 4]
+    s1z = tab[t, 5]
+    s2x = tab[t, 6]
+    s2y = tab[t, 7]
+    s2z = tab[t, 8]
+    nx = tab[t, 9]
+    ny = tab[t, 10]
+    nz = tab[t, 11]
+    m0x = tab[t, 12]
+    m0y = tab[t, 13]
+    m0z = tab[t, 14]
+    m1x = tab[t, 15]
+    m1y = tab[t, 16]
+    m1z = tab[t, 17]
+    m2x = tab[t, 18]
+    m2y = tab[t, 19]
+    m2z = tab[t, 20]
+    e0x = tab[t, 21]
+    e0y = tab[t, 22]
+    e0z = tab[t, 23]
+    e1x = tab[t, 24]
+    e1y = tab[t, 25]
+    e1z = tab[t, 26]
+    e2x = tab[t, 27]
+    e2y = tab[t, 28]
+    e2z = tab[t, 29]
+    L0 = tab[t, 30]
+    L1 = tab[t, 31]
+    L2 = tab[t, 32]
+    good = 1.0 if tab[t, 33] > 0.5 else 0.0
+    for q in range(8):
+        px = x0 + h * np.float64(q >> 2)
+        py = y0 + h * np.float64((q >> 1) & 1)
+        pz = z0 + h * np.float64(q & 1)
+        # edge 0 (ins: the product of the three in-plane tests, as 0/1 floats)
+        qx = px - s0x
+        qy = py - s0y
+        qz = pz - s0z
+        ins = good * (1.0 if m0x * qx + m0y * qy + m0z * qz >= 0.0 else 0.0)
+        tau = e0x * qx + e0y * qy + e0z * qz
+        tau = 0.0 if tau < 0.0 else (L0 if tau > L0 else tau)
+        dx = qx - tau * e0x
+        dy = qy - tau * e0y
+        dz = qz - tau * e0z
+        best = dx * dx + dy * dy + dz * dz
+        z = nx * qx + ny * qy + nz * qz
+        # edge 1
+        qx = px - s1x
+        qy = py - s1y
+        qz = pz - s1z
+        ins = ins * (1.0 if m1x * qx + m1y * qy + m1z * qz >= 0.0 else 0.0)
+        tau = e1x * qx + e1y * qy + e1z * qz
+        tau = 0.0 if tau < 0.0 else (L1 if tau > L1 else tau)
+        dx = qx - tau * e1x
+        dy = qy - tau * e1y
+        dz = qz - tau * e1z
+        b = dx * dx + dy * dy + dz * dz
+        best = b if b < best else best
+        # edge 2
+        qx = px - s2x
+        qy = py - s2y
+        qz = pz - s2z
+        ins = ins * (1.0 if m2x * qx + m2y * qy + m2z * qz >= 0.0 else 0.0)
+        tau = e2x * qx + e2y * qy + e2z * qz
+        tau = 0.0 if tau < 0.0 else (L2 if tau > L2 else tau)
+        dx = qx - tau * e2x
+        dy = qy - tau * e2y
+        dz = qz - tau * e2z
+        b = dx * dx + dy * dy + dz * dz
+        best = b if b < best else best
+        dd[q] = z * z if ins > 0.5 else best
+    for q in range(8):
+        if dd[q] < best8[q]:
+            best8[q] = dd[q]
+            arg8[q] = t
+
+
+@nb.njit(**_JIT)
+def from_coarse8_serial(tab, sph, Dc, Tc, Rc, D, T, R, skip, final, wide) -> None:
+    """A pyramid level from the grid of half its size (distances Dc, triangles Tc), without
+    sweeps. On entry D (R³,) holds the exact band's squared distances (inf elsewhere) and T its
+    triangles; every other cell gets the exact squared distance to the nearest of the distinct
+    triangles of the 8 coarse cells around it (and of the 4³ around where ≥ `wide` compete: a
+    concave focus), T its triangle ((0,): not wanted). `final` (the last level): the blocks
+    marked in `skip` (`interpolated_blocks`) are left at inf for `upsample_merge`, which
+    interpolates Dc there.
+    Below the last level nothing is interpolated (the error would double at each level) and
+    closest-triangle sweeps follow (`sweep`)."""
+    cand = np.empty(80, np.int64)
+    best8 = np.empty(8)
+    arg8 = np.empty(8, np.int32)
+    dd = np.empty(8)
+    for ci in range(-1, Rc):
+        _from_coarse8_plane(tab, sph, Dc, Tc, Rc, D, T, R, skip, final, ci, cand, wide, best8, arg8, dd)
+
+
+@nb.njit(parallel=True, **_JIT)
+def from_coarse8(tab, sph, Dc, Tc, Rc, D, T, R, skip, final, wide) -> None:
+    for ci in nb.prange(Rc + 1):
+        c = np.int64(ci) - 1
+        _from_coarse8_plane(tab, sph, Dc, Tc, Rc, D, T, R, skip, final, c, np.empty(80, np.int64), wide, np.empty(8), np.empty(8, np.int32), np.empty(8))
+
+
+@nb.njit(**_JIT)
+def upsample_last(X, Y) -> None:
+    """Linear ×2 upsampling along the last axis, cell centre to cell centre: X (A, Rc) → Y (A, 2 Rc);
+    fine 2I+1 and 2I+2 lie ¼ and ¾ of the way from coarse I to I + 1; the two border cells take
+    the border value (never used where it matters: `from_coarse8` computes the border cells)."""
+    A, Rc = X.shape
+    for a in range(A):
+        Y[a, 0] = X[a, 0]
+        for q in range(Rc - 1):
+            Y[a, 2 * q + 1] = np.float32(0.75) * X[a, q] + np.float32(0.25) * X[a, q + 1]
+            Y[a, 2 * q + 2] = np.float32(0.25) * X[a, q] + np.float32(0.75) * X[a, q + 1]
+        Y[a, 2 * Rc - 1] = X[a, Rc - 1]
+
+
+@nb.njit(**_JIT)
+def upsample_mid(X, Y) -> None:
+    """`upsample_last` along the middle axis: X (A, Rc, B) → Y (A, 2 Rc, B), rows of B at a time."""
+    A, Rc, B = X.shape
+    for a in range(A):
+        for b in range(B):
+            Y[a, 0, b] = X[a, 0, b]
+            Y[a, 2 * Rc - 1, b] = X[a, Rc - 1, b]
+        for q in range(Rc - 1):
+            for b in range(B):
+                Y[a, 2 * q + 1, b] = np.float32(0.75) * X[a, q, b] + np.float32(0.25) * X[a, q + 1, b]
+                Y[a, 2 * q + 2, b] = np.float32(0.25) * X[a, q, b] + np.float32(0.75) * X[a, q + 1, b]
+
+
+@nb.njit(**_JIT)
+def upsample_merge(X, D) -> None:
+    """The last axis of the trilinear upsampling, merged: X (Rc, B) (the coarse distances
+    already upsampled along the other two axes), D (2 Rc, B) squared distances (inf: to be
+    interpolated) → D = √D where finite, else the interpolation."""
+    Rc, B = X.shape
+    for q in range(-1, Rc):
+        qa = max(q, 0)
+        qb = min(q + 1, Rc - 1)
+        for f in range(2):
+            i = 2 * q + 1 + f
+            if i < 0 or i >= 2 * Rc:
+                continue
+            wa = np.float32(0.75) if f == 0 else np.float32(0.25)
+            if qa == qb:
+                wa = np.float32(1.0)
+            wb = np.float32(1.0) - wa
+            for b in range(B):
+                d = D[i, b]
+                D[i, b] = math.sqrt(d) if d < math.inf else wa * X[qa, b] + wb * X[qb, b]
+
+
+@nb.njit(**_JIT)
+def interpolated_blocks(Dc, Tc, far, skip) -> None:
+    """skip (Rc + 1)³ bool, block (I, J, K) at [I + 1, J + 1, K + 1]: the 8 coarse cells {I, I+1}³
+    (Dc, Tc (Rc, Rc, Rc)) share one triangle t and all lie ≥ `far` from the surface (interior
+    blocks only). There the last level interpolates: d_t is convex, so the trilinear
+    interpolation bounds d_t from above, within (3/8) h² tr ∇²d_t ≤ 0.75 h²/d of it (h the fine
+    spacing). Branch-free along K, so the inner loop vectorises."""
+    Rc = Tc.shape[0]
+    skip[:] = False
+    for i in range(Rc - 1):
+        for j in range(Rc - 1):
+            for k in range(Rc - 1):
+                t = Tc[i, j, k]
+                u = (Tc[i, j, k + 1] == t) & (Tc[i, j + 1, k] == t) & (Tc[i, j + 1, k + 1] == t)
+                u = u & (Tc[i + 1, j, k] == t) & (Tc[i + 1, j, k + 1] == t) & (Tc[i + 1, j + 1, k] == t) & (Tc[i + 1, j + 1, k + 1] == t)
+                f = (Dc[i, j, k] >= far) & (Dc[i, j, k + 1] >= far) & (Dc[i, j + 1, k] >= far) & (Dc[i, j + 1, k + 1] >= far)
+                f = f & (Dc[i + 1, j, k] >= far) & (Dc[i + 1, j, k + 1] >= far) & (Dc[i + 1, j + 1, k] >= far) & (Dc[i + 1, j + 1, k + 1] >= far)
+                skip[i + 1, j + 1, k + 1] = u & f

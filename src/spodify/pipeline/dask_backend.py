@@ -4,7 +4,8 @@
     encoder.backend=dask                                     a LocalCluster of encoder.workers processes
 
 Nothing here is new math or a new store. Encoding submits one task per missing store
-row, each running the local path's `_encode_task` (which writes its row into the
+row (with store_projected=alpha, one per chunk of rows outside the basis, running `_alpha_task`,
+which stores their α), each running the local path's `_encode_task` (which writes its row into the
 `CoefficientStore` atomically: the store is the only channel of results, so a task
 that runs twice — a worker lost after writing — writes the same file again and a
 killed writer never leaves a row that reads as valid). The spectral basis runs the
@@ -131,6 +132,14 @@ def encoder_client(encoder_cfg) -> Iterator[LazyClient]:
 # --------------------------------------------------------------------------- encoding
 
 
+
+def _not_shared(what: str, store) -> RuntimeError:
+    """The error for a row a worker wrote that this machine cannot see (the store is not shared)."""
+    return RuntimeError(
+        f"a Dask worker {what}, but this machine does not see that file: the store ({store.root}) must be on a "
+        "filesystem shared by the client and every worker (set paths.cache_dir to such a path)"
+    )
+
 def encode_on_dask(
     client,
     todo: Sequence[tuple[object, str]],
@@ -169,12 +178,46 @@ def encode_on_dask(
                 result = (src.id, key, f"dask: {type(exc).__name__}: {exc}", 0.0)
         fut.release()
         if result[2] is None and not store.has(key):
-            raise RuntimeError(
-                f"a Dask worker encoded {src.label} into {store.row_path(key)}, but this machine does not see that "
-                f"file: the store ({store.root}) must be on a filesystem shared by the client and every worker "
-                "(set paths.cache_dir to such a path)"
-            )
+            raise _not_shared(f"encoded {src.label} into {store.row_path(key)}", store)
         handle(result, src)
+
+
+def encode_alpha_on_dask(
+    client,
+    chunks: Sequence[Sequence[tuple[object, str, str]]],
+    store: CoefficientStore,
+    task: Callable,
+    args: tuple,
+    handle: Callable[[tuple, object], None],
+) -> None:
+    """Run `task(chunk, *args)` (`spodify.pipeline.prepare._alpha_task`: encode, project, store α only) for each
+    chunk of (source, row key, α key) on the cluster; `handle(result, source)` per item as chunks complete.
+
+    As `encode_on_dask`: the store is the record. A chunk lost with its worker (or raising inside Dask) is
+    reported item by item: an item whose α is in the store counts as done, the others as failures of that
+    mesh that are not recorded in the store (a re-run tries them again)."""
+    distributed = _require_distributed()
+    chunks = [list(c) for c in chunks if len(c)]
+    submitted = client.map(task, chunks, *[[a] * len(chunks) for a in args],
+                           key=[f"spodify-alpha-{c[0][2]}-{len(c)}" for c in chunks], pure=False)
+    futures = dict(zip(submitted, chunks))
+    del submitted
+    for fut in distributed.as_completed(futures):
+        chunk = futures.pop(fut)
+        try:
+            results = fut.result()
+        except ProceduralError:  # our generator's bug, not a lost worker: stop the run
+            raise
+        except Exception as exc:  # noqa: BLE001 — a lost worker must not stop the other meshes
+            results = [(src.id, akey, None if store.has_alpha(akey) else f"dask: {type(exc).__name__}: {exc}", 0.0, "encoded")
+                       for src, _, akey in chunk]
+        fut.release()
+        by_id = {src.id: (src, akey) for src, _, akey in chunk}
+        for result in results:
+            src, akey = by_id[result[0]]
+            if result[2] is None and not store.has_alpha(akey):
+                raise _not_shared(f"stored the α of {src.label} at {store.alpha_path(akey)}", store)
+            handle(result, src)
 
 
 # --------------------------------------------------------------------------- spectral basis
@@ -294,4 +337,5 @@ def project_dask(client, store: CoefficientStore, keys: Sequence[str], basis_pat
     return np.concatenate([parts[a] for a, _ in spans])
 
 
-__all__ = ["BACKENDS", "project_dask", "LazyClient", "dask_client", "encoder_client", "encode_on_dask", "fit_spectral_basis_dask"]
+__all__ = ["BACKENDS", "project_dask", "LazyClient", "dask_client", "encoder_client", "encode_on_dask", "encode_alpha_on_dask",
+           "fit_spectral_basis_dask"]

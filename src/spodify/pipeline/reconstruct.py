@@ -22,23 +22,24 @@ import numpy as np
 import trimesh
 from tqdm.auto import tqdm
 
+from spodify.config import GenerateConfig, cfg_value
 from spodify.data.meshio import MeshError, save_mesh
 from spodify.data.sources import ShapeSource, folder_sources, list_sources
-from spodify.encoder.decode import SpectralDecoder
-from spodify.encoder.encode import encode_mesh
-from spodify.pipeline.prepare import prepare_artifact
-from spodify.encoder.normalize import normalization_transform
-from spodify.encoder.sdf import winding_number
 from spodify.encoder.artifact import SPLITS, SpectralArtifact
 from spodify.encoder.basis import project
-from spodify.metrics.chamfer import chamfer_distance
+from spodify.encoder.decode import SpectralDecoder
+from spodify.encoder.encode import encode_mesh
+from spodify.encoder.normalize import normalization_transform
+from spodify.encoder.sdf import winding_number
 from spodify.io import atomic_write_json
+from spodify.metrics.chamfer import chamfer_distance
+from spodify.pipeline.prepare import prepare_artifact
 
 log = logging.getLogger(__name__)
 
 
 def compare_meshes(
-    source: trimesh.Trimesh, recon: trimesh.Trimesh | None, unit_scale: float, n_points: int = 100000, iou_points: int = 32768, seed: int = 0
+    source: trimesh.Trimesh, recon: trimesh.Trimesh | None, unit_scale: float, n_points: int = GenerateConfig.n_points, iou_points: int = 32768, seed: int = 0
 ) -> dict:
     """Chamfer (unit-box frame, `n_points` per surface) and volumetric IoU (`iou_points` in the cube)."""
     if recon is None or len(recon.faces) == 0:
@@ -89,7 +90,7 @@ def reconstruct_sources(
     alphas: dict[str, np.ndarray] | None = None,
     split: str = "",
     mesh_format: str = "obj",
-    n_points: int = 100000,
+    n_points: int = GenerateConfig.n_points,
     progress: bool = True,
 ) -> list[dict]:
     """Reconstruct each source from d features (given α, or projected) and compare."""
@@ -143,7 +144,7 @@ def run_reconstruct(cfg) -> Path:
     out_dir = Path(cfg.out_dir or "reconstructions")
     out_dir.mkdir(parents=True, exist_ok=True)
     fmt = cfg.mesh_format
-    n_points = int(cfg.get("n_points", 100_000) if hasattr(cfg, "get") else getattr(cfg, "n_points", 100_000))
+    n_points = int(cfg_value(cfg, "n_points", GenerateConfig.n_points))
     if cfg.inputs:
         rows = reconstruct_sources(_input_sources(cfg.inputs), artifact, d, out_dir, split="inputs", mesh_format=fmt, n_points=n_points)
     else:
