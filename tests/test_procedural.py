@@ -17,6 +17,8 @@ from spodify.data.procedural import (
     CHAIR_BASES,
     FAMILIES,
     PROCEDURAL_VERSION,
+    TABLE_BASES,
+    TABLE_TOPS,
     ProceduralError,
     generate_shape,
     shape_params,
@@ -27,7 +29,7 @@ N_VARIANTS = 200
 
 
 def test_api_constants() -> None:
-    assert FAMILIES == ("chairs", "airplanes")
+    assert FAMILIES == ("chairs", "airplanes", "tables")
     assert isinstance(PROCEDURAL_VERSION, str) and PROCEDURAL_VERSION
 
 
@@ -111,6 +113,33 @@ def test_all_airplane_variants_appear() -> None:
     assert {p["variant"] for p in ps} == {f"{t}/{e}_engines" for t in AIRPLANE_TAILS for e in AIRPLANE_ENGINES}
 
 
+def test_all_table_variants_appear() -> None:
+    ps = [shape_params("tables", i) for i in range(N_VARIANTS)]
+    assert {p["base"] for p in ps} == set(TABLE_BASES)
+    assert {p["top"] for p in ps} == set(TABLE_TOPS)
+    assert {p["variant"] for p in ps} == {f"{b}/{t}" for b in TABLE_BASES for t in TABLE_TOPS}
+    assert {p["foot"] for p in ps if p["base"] == "pedestal"} == {"star", "disc"}
+    assert {p["apron"] for p in ps if p["base"] == "four_legs"} == {True, False}
+
+
+def test_table_top_is_highest_flat_and_thin() -> None:
+    """A table's top is the highest part, horizontal, covers most of the footprint, and is thin
+    (a few percent of the longest side): the thin parts the family is there to stress."""
+    for i in range(40):
+        m = generate_shape("tables", i)
+        p = shape_params("tables", i)
+        ext = m.extents
+        y_top = m.bounds[1, 1]
+        up = (m.face_normals[:, 1] > 0.99) & (np.abs(m.triangles_center[:, 1] - y_top) < 1e-6)
+        footprint = ext[0] * ext[2]
+        share = m.area_faces[up].sum() / footprint
+        assert share > (0.7 if p["top"] == "rectangular" else 0.6), (i, p["variant"], share)  # a disc fills π/4 of its square
+        scale = 1.0 / max(2 * p["top_radius"] if p["top"] == "round" else p["top_width"], p["height"])
+        assert p["top_thickness"] * scale < 0.09, (i, p["top_thickness"] * scale)  # at most 0.06 m on a 0.7 m disc
+        # the top's width (or diameter) sets the scale, and nothing reaches above it or beyond its edge
+        assert ext[1] == pytest.approx(p["height"] * scale, rel=1e-6), (i, ext, p["height"] * scale)
+
+
 @pytest.mark.parametrize("family", FAMILIES)
 def test_every_variant_builds(family: str) -> None:
     seen: dict[str, int] = {}
@@ -121,7 +150,7 @@ def test_every_variant_builds(family: str) -> None:
         assert m.is_watertight and m.volume > 0 and m.body_count == 1, (variant, i)
 
 
-@pytest.mark.parametrize("bad", ["tables", "Chairs", ""])
+@pytest.mark.parametrize("bad", ["lamps", "Chairs", "table", ""])
 def test_unknown_family_raises(bad: str) -> None:
     with pytest.raises(ValueError, match="family"):
         shape_params(bad, 0)
@@ -135,7 +164,7 @@ def test_negative_index_raises() -> None:
 
 
 # The embedded data sets as `data=chairs` / `data=airplanes` generate them (num_shapes in conf/data/).
-EMBEDDED_COUNTS = {"chairs": 1000, "airplanes": 300}
+EMBEDDED_COUNTS = {"chairs": 1000, "airplanes": 300, "tables": 300}
 
 
 @pytest.mark.parametrize("family", FAMILIES)
@@ -150,7 +179,7 @@ def test_embedded_data_set_builds_completely(family: str) -> None:
         m = generate_shape(family, i)  # raises ProceduralError naming family, index and cause
         assert len(m.faces) > 0 and m.volume > 0, (family, i)
         variants.add(shape_params(family, i)["variant"])
-    expected = 12 if family == "chairs" else len(AIRPLANE_TAILS) * len(AIRPLANE_ENGINES)
+    expected = {"chairs": 12, "airplanes": len(AIRPLANE_TAILS) * len(AIRPLANE_ENGINES), "tables": len(TABLE_BASES) * len(TABLE_TOPS)}[family]
     assert len(variants) == expected
 
 
@@ -175,12 +204,12 @@ def test_generation_failure_names_family_index_and_cause(monkeypatch: pytest.Mon
 def test_encoder_stops_on_a_generator_bug(monkeypatch: pytest.MonkeyPatch, tmp_path, workers: int) -> None:
     """A shape our generator cannot build stops the encoder (in-process and from worker
     processes); it is never recorded as a failed mesh and skipped."""
+    from spodify.config import EncoderConfig
     from spodify.data import procedural
     from spodify.data.sources import ShapeSource
     from spodify.encoder.encode import encoder_settings
-    from spodify.pipeline.prepare import encode_sources
-    from spodify.config import EncoderConfig
     from spodify.encoder.store import CoefficientStore
+    from spodify.pipeline.prepare import encode_sources
 
     real = procedural._chair
 
@@ -203,6 +232,7 @@ def test_encoder_stops_on_a_generator_bug(monkeypatch: pytest.MonkeyPatch, tmp_p
 KNOWN_SHAPES = {
     "chairs": ([0.04184024, 0.02711868, 0.02609544, 0.02942674, 0.02553877], [2.044072, 1.67731, 1.714227, 1.78816, 1.672499]),
     "airplanes": ([0.004757664, 0.008462462, 0.01006282, 0.004514685, 0.007590873], [0.4528596, 0.6204109, 0.5556613, 0.4210258, 0.4965387]),
+    "tables": ([0.04981327, 0.04585733, 0.01698957, 0.03590947, 0.01512935], [2.758358, 2.309224, 1.076734, 2.480688, 1.260589]),
 }
 
 

@@ -8,8 +8,8 @@ import trimesh
 
 from spodify.config import DataConfig
 from spodify.data.sources import ShapeSource, folder_sources, list_sources, procedural_sources
-from spodify.pipeline.prepare import encode_sources
 from spodify.encoder.store import CoefficientStore
+from spodify.pipeline.prepare import encode_sources
 
 SETTINGS = {"resolution": 12, "pad": 0.05, "limiter": "tanh", "tanh_scale": 1.0, "clip_value": 0.1,
             "wavelet": "coif1", "wavelet_mode": "symmetric", "version": 0}

@@ -1,4 +1,4 @@
-"""Embedded procedural shape families: chairs and airplanes built from primitives.
+"""Embedded procedural shape families: chairs, airplanes and tables built from primitives.
 
 Every shape is a deterministic function of ``(family, index, seed)``: its
 parameters are drawn from ``numpy.random.default_rng([seed, family_code, index])``,
@@ -7,7 +7,9 @@ order. The primitives are united with manifold3d, which guarantees a single
 watertight, consistently oriented (outward normals, positive volume) mesh.
 
 Frame: y up. Chairs face +z (the back is at -z); airplanes fly towards +x with
-the wings spanning z. Each output is centred on its bounding-box centre and
+the wings spanning z; tables stand on the floor (y = 0) with their top at the highest y, the
+long side of a rectangular top along x. Tables are the family with thin parts: a top a few
+percent of its width thick, slender legs, a pedestal's column, a trestle's stretcher. Each output is centred on its bounding-box centre and
 scaled so that its longest bounding-box side is exactly 1.
 """
 
@@ -32,6 +34,8 @@ __all__ = [
     "PEDESTAL_FEET",
     "AIRPLANE_TAILS",
     "AIRPLANE_ENGINES",
+    "TABLE_BASES",
+    "TABLE_TOPS",
     "shape_params",
     "generate_shape",
     "ProceduralError",
@@ -45,6 +49,8 @@ CHAIR_BACKS: tuple[str, ...] = ("solid", "slatted")
 PEDESTAL_FEET: tuple[str, ...] = ("star", "disc")
 AIRPLANE_TAILS: tuple[str, ...] = ("conventional", "t_tail", "twin_fin", "v_tail")
 AIRPLANE_ENGINES: tuple[int, ...] = (0, 2, 4)
+TABLE_BASES: tuple[str, ...] = ("four_legs", "pedestal", "trestle")
+TABLE_TOPS: tuple[str, ...] = ("rectangular", "round")
 
 _Mf = manifold3d.Manifold
 _SEG = 24  # circular segments of round parts
@@ -171,14 +177,51 @@ def _airplane_params(rng: np.random.Generator) -> dict[str, Any]:
     return p
 
 
+def _table_params(rng: np.random.Generator) -> dict[str, Any]:
+    """Table parameters in metres (before the final unit scaling). Thin on purpose: the top is
+    3–6 cm thick on a 0.7–1.6 m top, legs 3.5–6.5 cm (1–3 voxels at 64³)."""
+    base = str(rng.choice(TABLE_BASES))
+    top = str(rng.choice(TABLE_TOPS))
+    p: dict[str, Any] = {
+        "variant": f"{base}/{top}",
+        "base": base,
+        "top": top,
+        "height": _u(rng, 0.55, 0.78),
+        "top_width": _u(rng, 0.90, 1.60),  # x, rectangular
+        "top_depth": _u(rng, 0.55, 0.90),  # z, rectangular
+        "top_radius": _u(rng, 0.35, 0.60),  # round
+        "top_thickness": _u(rng, 0.03, 0.06),
+        "leg_thickness": _u(rng, 0.035, 0.065),
+        "leg_inset": _u(rng, 0.02, 0.10),
+        "round_legs": bool(rng.random() < 0.5),
+        "apron": bool(rng.random() < 0.5),
+        "apron_height": _u(rng, 0.05, 0.10),
+        "apron_thickness": _u(rng, 0.015, 0.03),
+        "column_radius": _u(rng, 0.03, 0.07),
+        "foot": str(rng.choice(PEDESTAL_FEET)),
+        "n_spokes": int(rng.integers(3, 5)),
+        "spoke_length": _u(rng, 0.25, 0.40),
+        "disc_radius": _u(rng, 0.22, 0.35),
+        "disc_thickness": _u(rng, 0.02, 0.04),
+        "trestle_inset": _u(rng, 0.08, 0.20),
+        "trestle_width": _u(rng, 0.04, 0.10),
+        "foot_length_ratio": _u(rng, 0.60, 0.90),
+        "stretcher_height": _u(rng, 0.12, 0.30),
+    }
+    return p
+
+
+_PARAMS = {"chairs": _chair_params, "airplanes": _airplane_params, "tables": _table_params}
+
+
 def shape_params(family: str, index: int, seed: int = 0) -> dict[str, Any]:
     """Randomised parameters of shape ``index`` of ``family`` (plain JSON types).
 
     Always has ``"family"``, ``"index"``, ``"seed"`` and ``"variant"`` (the
-    discrete type, e.g. ``"pedestal/arms/slatted"`` or ``"t_tail/4_engines"``).
+    discrete type, e.g. ``"pedestal/arms/slatted"``, ``"t_tail/4_engines"`` or ``"trestle/round"``).
     """
     rng = _rng(family, index, seed)
-    p = _chair_params(rng) if family == "chairs" else _airplane_params(rng)
+    p = _PARAMS[family](rng)
     return {"family": family, "index": int(index), "seed": int(seed), **p}
 
 
@@ -564,6 +607,116 @@ def _airplane(p: dict[str, Any]) -> _Mf:
 
 
 # --------------------------------------------------------------------------- #
+# tables
+# --------------------------------------------------------------------------- #
+def _table_extent(p: dict[str, Any]) -> tuple[float, float]:
+    """Half-sizes (x, z) of the top: its half width and depth, or the radius twice."""
+    if p["top"] == "round":
+        return p["top_radius"], p["top_radius"]
+    return 0.5 * p["top_width"], 0.5 * p["top_depth"]
+
+
+def _table_top(p: dict[str, Any]) -> _Mf:
+    h, t = p["height"], p["top_thickness"]
+    if p["top"] == "round":
+        return _cyl_y(p["top_radius"], h - t, h)
+    return _box((p["top_width"], t, p["top_depth"]), (0.0, h - 0.5 * t, 0.0))
+
+
+def _table_legs(p: dict[str, Any]) -> list[_Mf]:
+    """Four legs from the floor into the top, square or round, with an optional apron (rails
+    under the top joining the legs)."""
+    h, t, lt = p["height"], p["top_thickness"], p["leg_thickness"]
+    hx, hz = _table_extent(p)
+    top = h - 0.5 * t  # legs end half-way into the top
+    if p["top"] == "round":  # legs on the diagonals, inside the disc
+        r = (p["top_radius"] - p["leg_inset"] - 0.5 * lt) / math.sqrt(2.0)
+        xs, zs = r, r
+    else:
+        xs, zs = hx - p["leg_inset"] - 0.5 * lt, hz - p["leg_inset"] - 0.5 * lt
+    parts: list[_Mf] = []
+    for sx in (-1.0, 1.0):
+        for sz in (-1.0, 1.0):
+            if p["round_legs"]:
+                parts.append(_cyl_y(0.5 * lt, 0.0, top, sx * xs, sz * zs))
+            else:
+                parts.append(_box((lt, top, lt), (sx * xs, 0.5 * top, sz * zs)))
+    if p["apron"]:
+        ah, at = p["apron_height"], p["apron_thickness"]
+        y = h - t - 0.5 * ah + 0.005  # touching the top's underside
+        for sz in (-1.0, 1.0):
+            parts.append(_box((2.0 * xs, ah, at), (0.0, y, sz * zs)))
+        for sx in (-1.0, 1.0):
+            parts.append(_box((at, ah, 2.0 * zs), (sx * xs, y, 0.0)))
+    return parts
+
+
+def _table_pedestal(p: dict[str, Any]) -> list[_Mf]:
+    """A central column on a disc or a star of spokes, with a mount plate under the top."""
+    h, t, cr = p["height"], p["top_thickness"], p["column_radius"]
+    hx, hz = _table_extent(p)
+    reach = 0.9 * min(hx, hz)  # the foot stays under the top
+    top = h - 0.5 * t
+    parts: list[_Mf] = []
+    if p["foot"] == "disc":
+        ft = p["disc_thickness"]
+        parts.append(_cyl_y(min(p["disc_radius"], reach), 0.0, ft))
+        parts.append(_cyl_y(cr, 0.5 * ft, top))
+    else:
+        sl, sh = min(p["spoke_length"], reach), 0.04
+        parts.append(_cyl_y(1.5 * cr, 0.0, 1.4 * sh))
+        parts.append(_cyl_y(cr, 0.5 * sh, top))
+        for k in range(p["n_spokes"]):
+            ang = 2.0 * math.pi * k / p["n_spokes"]
+            spoke = _box((sl, sh, 0.05), (0.5 * sl, 0.5 * sh, 0.0))
+            rot = np.array([[math.cos(ang), 0.0, math.sin(ang)], [0.0, 1.0, 0.0], [-math.sin(ang), 0.0, math.cos(ang)]])
+            parts.append(_affine(spoke, rot, (0.0, 0.0, 0.0)))
+    parts.append(_cyl_y(min(0.8 * min(hx, hz), 2.5 * cr), h - t - 0.02, top))  # mount plate
+    return parts
+
+
+def _table_trestle(p: dict[str, Any]) -> list[_Mf]:
+    """Two end supports (an upright panel on a foot bar along z) joined by a stretcher along x."""
+    h, t = p["height"], p["top_thickness"]
+    hx, hz = _table_extent(p)
+    top = h - 0.5 * t
+    w = p["trestle_width"]
+    x = max(hx - p["trestle_inset"] - 0.5 * w, 0.3 * hx)
+    if p["top"] == "round":  # the ends sit inside the disc: shorten the feet to the chord there
+        hz = math.sqrt(max(p["top_radius"] ** 2 - x**2, (0.3 * p["top_radius"]) ** 2))
+    foot_half = p["foot_length_ratio"] * hz
+    foot_h, panel_t = 0.05, 0.6 * w
+    parts: list[_Mf] = []
+    for sx in (-1.0, 1.0):
+        parts.append(_box((w, foot_h, 2.0 * foot_half), (sx * x, 0.5 * foot_h, 0.0)))  # foot bar
+        parts.append(_box((panel_t, top - 0.5 * foot_h, 2.0 * w), (sx * x, 0.5 * (top + 0.5 * foot_h), 0.0)))  # upright
+        parts.append(_box((w, 0.04, 2.0 * 0.8 * foot_half), (sx * x, h - t - 0.02 + 0.005, 0.0)))  # cleat under the top
+    sh = p["stretcher_height"]
+    parts.append(_box((2.0 * x, 0.05, 0.04), (0.0, sh, 0.0)))  # stretcher
+    return parts
+
+
+def _table(p: dict[str, Any]) -> _Mf:
+    parts = [_table_top(p)]
+    if p["base"] == "four_legs":
+        parts += _table_legs(p)
+    elif p["base"] == "pedestal":
+        parts += _table_pedestal(p)
+    else:
+        parts += _table_trestle(p)
+    return _union(parts)
+
+
+def _build(family: str, p: dict[str, Any]) -> _Mf:
+    """The manifold of one shape (looked up by name at call time, so a test can patch a builder)."""
+    if family == "chairs":
+        return _chair(p)
+    if family == "airplanes":
+        return _airplane(p)
+    return _table(p)
+
+
+# --------------------------------------------------------------------------- #
 # public
 # --------------------------------------------------------------------------- #
 def _to_trimesh(m: _Mf) -> trimesh.Trimesh:
@@ -608,7 +761,7 @@ def generate_shape(family: str, index: int, seed: int = 0) -> trimesh.Trimesh:
     """
     p = shape_params(family, index, seed)  # a bad family or index is the caller's ValueError
     try:
-        m = _chair(p) if family == "chairs" else _airplane(p)
+        m = _build(family, p)
         status = m.status()
         if status != manifold3d.Error.NoError or m.is_empty():
             raise RuntimeError(f"manifold status {status}, empty={m.is_empty()}")

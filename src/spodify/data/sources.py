@@ -5,8 +5,14 @@ Sources are small picklable records (sent to worker processes). Each has a stabl
 the shape's content changes (file bytes, or the generator's parameters and version),
 so a store row is never reused for a changed shape.
 
+Each source also has a `category` (its label): the procedural family, the ShapeNet synset, the
+ModelNet class, a folder's first-level subfolder ("" for files directly in the root), or a multi
+root's folder name. `category_names` lists a data set's categories in their label order.
+
 Layouts:
   folder    any mesh file below root (obj, off, ply, stl, glb), recursively
+  multi     several procedural families (data.families, num_shapes each) and/or folders
+            (data.roots), one category each; ids are prefixed with the category where needed
   shapenet  v1 <synset>/<model>/model.obj, v2 <synset>/<model>/models/model_normalized.obj
   modelnet  <class>/{train,test}/*.off
 """
@@ -21,7 +27,7 @@ from typing import Optional
 
 import trimesh
 
-from spodify.data.meshio import MESH_SUFFIXES, MeshError, load_mesh, validate_mesh
+from spodify.data.meshio import MESH_SUFFIXES, load_mesh, validate_mesh
 
 
 @dataclass(frozen=True)
@@ -91,7 +97,13 @@ def folder_sources(root: str) -> list[ShapeSource]:
     paths = sorted(p for p in base.rglob("*") if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
     if not paths:
         raise FileNotFoundError(f"no mesh files ({', '.join(MESH_SUFFIXES)}) below {base}")
-    return [ShapeSource(id=i, path=str(p)) for i, p in zip(_unique_ids(paths, base), paths)]
+    return [ShapeSource(id=i, path=str(p), category=_subfolder(p, base)) for i, p in zip(_unique_ids(paths, base), paths)]
+
+
+def _subfolder(path: Path, root: Path) -> str:
+    """The first-level subfolder of root that holds path ("" for a file directly in root)."""
+    parts = path.relative_to(root).parts
+    return parts[0] if len(parts) > 1 else ""
 
 
 def shapenet_sources(root: str, categories: list[str]) -> list[ShapeSource]:
@@ -135,8 +147,41 @@ def procedural_sources(family: str, num_shapes: int, seed: int) -> list[ShapeSou
     return [ShapeSource(id=f"{family}_{i:05d}", family=family, index=i, seed=seed, category=family) for i in range(num_shapes)]
 
 
+def multi_sources(families, roots, num_shapes: int, seed: int, max_shapes: Optional[int] = None) -> list[ShapeSource]:
+    """Several categories: num_shapes shapes of each procedural family (labelled by the family), then
+    every mesh below each root (labelled by the root's folder name; ids prefixed with it), each
+    category capped at max_shapes. Two roots with the same folder name are an error."""
+    out: list[ShapeSource] = []
+    for fam in families:
+        out += procedural_sources(fam, num_shapes, seed)[: max_shapes or None]
+    names = set(families)
+    for root in roots:
+        base = _require_root(root, "multi")
+        name = base.resolve().name
+        if name in names:
+            raise ValueError(f"data.roots: two categories named {name!r} (a family or another root's folder name); rename a folder")
+        names.add(name)
+        srcs = folder_sources(str(base))[: max_shapes or None]
+        out += [ShapeSource(id=f"{name}__{s.id}", path=s.path, category=name) for s in srcs]
+    if not out:
+        raise ValueError("data.source=multi needs data.families and/or data.roots")
+    return out
+
+
+def category_names(sources: list[ShapeSource]) -> list[str]:
+    """The categories of a list of sources in label order: first appearance (the order of data.families
+    and data.roots for multi, sorted by the listing order for the folder sources)."""
+    seen: dict[str, None] = {}
+    for s in sources:
+        seen.setdefault(s.category, None)
+    return list(seen)
+
+
 def list_sources(data) -> list[ShapeSource]:
-    """All shapes of a DataConfig, in a deterministic order, capped by data.max_shapes."""
+    """All shapes of a DataConfig, in a deterministic order, capped by data.max_shapes (per category for multi)."""
+    if data.source == "multi":
+        return multi_sources(list(getattr(data, "families", []) or []), list(getattr(data, "roots", []) or []), data.num_shapes,
+                             data.seed, data.max_shapes)
     if data.source == "procedural":
         out = procedural_sources(data.family, data.num_shapes, data.seed)
     elif data.source == "folder":
@@ -146,5 +191,5 @@ def list_sources(data) -> list[ShapeSource]:
     elif data.source == "modelnet":
         out = modelnet_sources(data.root, list(data.categories), data.split)
     else:
-        raise ValueError(f"unknown data.source {data.source!r}; choose procedural, folder, shapenet or modelnet")
+        raise ValueError(f"unknown data.source {data.source!r}; choose procedural, folder, shapenet, modelnet or multi")
     return out[: data.max_shapes] if data.max_shapes else out
