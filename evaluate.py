@@ -6,12 +6,13 @@
 """
 
 import hydra
-from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from spodify.pipeline.evaluate import EvaluateConfig, evaluate
+from spodify.config import EvaluateConfig
+from spodify.entry import register_configs
+from spodify.pipeline.evaluate import evaluate
 
-ConfigStore.instance().store(name="evaluate_schema", node=EvaluateConfig)
+register_configs()
 
 
 @hydra.main(version_base=None, config_path="conf", config_name="evaluate")

@@ -9,7 +9,8 @@
 import hydra
 from omegaconf import DictConfig
 
-from spodify.config import register_configs, validate_config
+from spodify.entry import register_configs
+from spodify.validation import validate_config
 
 register_configs()
 

@@ -17,7 +17,9 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from spodify.config import check_group_overrides, register_configs, validate_config
+from spodify.config import check_group_overrides
+from spodify.entry import register_configs
+from spodify.validation import validate_config
 
 register_configs()
 

@@ -1,4 +1,4 @@
-# python evaluate.py run_dir=<training run>   (schema: spodify.pipeline.evaluate.EvaluateConfig)
+# python evaluate.py run_dir=<training run>   (schema: spodify.config.EvaluateConfig)
 # Every default is the schema's (one place); `python evaluate.py --cfg job` prints them. The keys:
 #   run_dir           a training run: samples (reused when made the same way, else drawn) vs one reference split
 #   split             test (the tables) | validation (choosing settings): the artifact's reference split

@@ -6,12 +6,13 @@
 #   data_on_device, checkpoint_every_n_steps, keep_checkpoints, compile, num_threads, paths.cache_dir
 #   loss.*     lambda (L = (1 − λ) L_α + λ L_C), basis_mode (closed_form | materialize), P_mean, P_std
 #   optim.*    the optimiser, built by _target_ (torch.optim.AdamW) as a partial: lr, weight_decay, betas, fused;
-#              warmup_steps, decay_steps (linear decay to 0 over the last steps of trainer.max_steps)
-#              and grad_clip (global norm, folded into fused AdamW) are the module's
+#              grad_clip (global norm, folded into fused AdamW) is the module's
+#   scheduler.*  the learning-rate schedule, built by _target_ as a partial: warmup_steps, decay_steps
+#              (linear decay to 0 over the last steps of trainer.max_steps); both 0: constant
 #   ema.*      gamma (EDM2's power profile; null: exponential), decay, enabled, warmup, update_every
 #   guide.*    autoguidance: enabled (train a weaker denoiser beside the main one), weight (the guidance
 #              weight generation uses; 1: off), sigma_lo / sigma_hi (the σ range where it applies),
-#              model (its network by _target_; mlp_small's sizes)
+#              model (its network by _target_; model=mlp_small's)
 #   sampler.*  the EDM sampler of the training previews (spodify.config.SamplerConfig)
 #   monitor.*  log_every_n_steps, preview_every_n_steps, num_preview_samples, preview_sampler_steps, sigma_bins, …
 #   model=…    conf/model/ (the network F, built by _target_ with d); trainer=…  conf/trainer/ (lightning.Trainer's arguments)

@@ -3,12 +3,9 @@
 #   python train.py -m 'experiment=[ablation_d,cpu_schedule]' hydra.sweep.dir=outputs/results/ablation_d
 # Same data and encoder as the ablation it is combined with (artifacts are shared), the small
 # denoiser, 12k instead of 100k steps, one torch thread and one encoding process (the machine
-# is shared), no preview renders. Measured on our 2-core VM at light load, d = 512, one thread:
-# mlp_small 157-170 it/s, the default mlp (4.07M parameters) 36.6 it/s; at equal wall time
-# (7000 vs 1500 steps, ~45 s) mlp_small reached a lower validation loss (0.747 vs 0.759).
-# No guide: the small denoiser is the default guide's size (a guide must be weaker), and the
-# ablation tables were measured without autoguidance — and at batch 32 with EMA decay 0.999
-# (the defaults before session 7), kept here so the preset reproduces those tables.
+# is shared), no preview renders; why mlp_small at this budget: docs/results.md.
+# No guide (the small denoiser is the default guide's size, and a guide must be weaker), batch 32
+# and the exponential EMA at decay 0.999: the settings docs/results.md's tables were measured with.
 defaults:
   - override /model: mlp_small
 guide:

@@ -33,8 +33,9 @@ fraction of the Chamfer cost); why not a diffusion-maps library: docs/selection.
 Caching (everything a rerun needs is on disk, default root `<store>/selection/`):
     clouds/<P>/<key>.npy        one surface cloud per store key (float32, P × 3)
     chamfer/<digest>.npy        the N × N matrix for an ordered list of keys
-    chamfer/<digest>.parts/     finished row strips of an interrupted computation
-The row strips make an N² computation resumable: a killed run redoes at most one strip.
+    chamfer/<content>.npy, .parts/   the Chamfer engine's own cache (`spodify.metrics.pairwise_chamfer`,
+                                keyed by the clouds' bytes): its finished tiles make an N² computation
+                                resumable, a killed run redoes at most the tiles in flight
 `select_representatives` returns a `Selection` record; `spodify.pipeline.prepare` writes it
 to `<art_dir>/selection.json` (and reuses it when its inputs match) with
 `<art_dir>/diffusion_map.png` (spodify.viz.pictures).
@@ -45,6 +46,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -53,6 +55,7 @@ import numpy as np
 import scipy.linalg
 from tqdm.auto import tqdm
 
+from spodify.config import DataConfig
 from spodify.io import atomic_save_npy
 from spodify.timing import Stopwatch
 
@@ -62,8 +65,8 @@ log = logging.getLogger(__name__)
 SELECTION_VERSION = 1
 # Bump when the cloud sampling changes: cached clouds and Chamfer matrices are then recomputed.
 CLOUD_VERSION = 1
-DEFAULT_POINTS = 2048
-DEFAULT_EIGENPAIRS = 64
+DEFAULT_POINTS = DataConfig.select_points  # data.select_points, data.select_eigenpairs: the schema's defaults
+DEFAULT_EIGENPAIRS = DataConfig.select_eigenpairs
 DEFAULT_KNN = 7
 
 __all__ = [
@@ -105,7 +108,7 @@ def surface_clouds(
     in `cache_dir/<P>/<key>.npy`. Shape i is sampled with seed `cloud_seed(keys[i])`, so
     its cloud does not depend on the other shapes or their order.
     """
-    from spodify.metrics import meshes_to_pointclouds
+    from spodify import metrics  # torch: the encoder imports this module and loads no torch
 
     out = np.empty((len(keys), n_points, 3), dtype=np.float32)
     root = Path(cache_dir) / str(n_points) if cache_dir is not None else None
@@ -114,7 +117,7 @@ def surface_clouds(
         if path is not None and path.exists():
             out[i] = np.load(path)
             continue
-        out[i] = meshes_to_pointclouds([load_mesh(i)], n_points, seed=cloud_seed(key), normalization="unit_cube", progress=False)[0]
+        out[i] = metrics.meshes_to_pointclouds([load_mesh(i)], n_points, seed=cloud_seed(key), normalization="unit_cube", progress=False)[0]
         if path is not None:
             atomic_save_npy(path, out[i])
     return out
@@ -129,32 +132,29 @@ def chamfer_matrix(
     keys: Sequence[str],
     cache_dir: str | Path | None = None,
     n_points: int | None = None,
-    block_rows: int | None = None,
     device=None,
     progress: bool = True,
 ) -> tuple[np.ndarray, bool]:
     """Symmetric (N, N) Chamfer matrix of the clouds (float64, zero diagonal), and whether it was cached.
 
     `clouds` may be a function returning the (N, P, 3) array (then give `n_points` = P),
-    so that a cached matrix needs no cloud at all. With `cache_dir` the matrix is stored
-    as `<cache_dir>/<digest>.npy` (digest of the ordered keys and P); it is computed in
-    strips of `block_rows` rows (default: about 4096 pairs per strip, 1..64 rows), each
-    strip saved when done (and the progress bar advanced), so an interrupted run resumes. Strip [a, b) holds D[a:b, a:]: its diagonal block from the upper triangle
-    only, its right part as a rectangle: N(N−1)/2 pairs in all, no pair twice.
+    so that a cached matrix needs no cloud at all: with `cache_dir` the matrix is stored as
+    `<cache_dir>/<digest>.npy`, the digest of the ordered keys and P. The computation is
+    `spodify.metrics.pairwise_chamfer`'s, with its resumable tiles (`resume_dir=cache_dir`: every
+    finished tile kept in `<content digest>.parts/` until the matrix is whole), so an interrupted
+    run resumes; on a CUDA device the batched torch engine computes it in one go.
     """
-    from spodify.metrics import cloud_index, pairwise_chamfer
+    from spodify import metrics  # torch, as in surface_clouds
     from spodify.device import resolve_device
 
     n = len(keys)
     if not callable(clouds):
         n_points = clouds.shape[1]
-    final = parts = None
+    final = None
     if cache_dir is not None:
         if n_points is None:
             raise ValueError("n_points is required to cache a matrix of lazily computed clouds")
-        digest = _matrix_digest(keys, int(n_points))
-        final = Path(cache_dir) / f"{digest}.npy"
-        parts = Path(cache_dir) / f"{digest}.parts"
+        final = Path(cache_dir) / f"{_matrix_digest(keys, int(n_points))}.npy"
         if final.exists():
             D = np.load(final)
             if D.shape == (n, n):
@@ -162,37 +162,11 @@ def chamfer_matrix(
     X = clouds() if callable(clouds) else clouds
     if X.shape[0] != n or (n_points is not None and X.shape[1] != n_points):
         raise ValueError(f"clouds of shape {X.shape} for {n} keys and {n_points} points")
-    # the kdtree engine indexes every cloud once for all strips; torch on a GPU takes the clouds
-    src = X if resolve_device(device).type == "cuda" else cloud_index(X)
-    D = np.zeros((n, n), dtype=np.float64)
-    block_rows = int(block_rows) if block_rows else max(1, min(64, 4096 // max(n, 1)))
-    strips = [(a, min(n, a + block_rows)) for a in range(0, n, block_rows)]
-    with tqdm(total=n * (n - 1) // 2, desc=f"selection: Chamfer {n}x{n}", unit="pair", disable=not progress, smoothing=0.05) as bar:
-        for a, b in strips:
-            pairs = (b - a) * (b - a - 1) // 2 + (b - a) * (n - b)
-            path = parts / f"{a:07d}-{b:07d}.npy" if parts is not None else None
-            if path is not None and path.exists():
-                D[a:b, a:] = np.load(path)
-                bar.update(pairs)
-                continue
-            if b - a > 1:
-                D[a:b, a:b] = np.triu(pairwise_chamfer(src[a:b], device=device, progress=False), 1)
-            if b < n:
-                D[a:b, b:] = pairwise_chamfer(src[a:b], src[b:], device=device, progress=False)
-            if path is not None:
-                atomic_save_npy(path, D[a:b, a:])
-            bar.update(pairs)
-    D = np.triu(D, 1)
-    D = D + D.T
-    if final is not None and parts is not None:
+    on_gpu = resolve_device(device).type == "cuda"
+    D = metrics.pairwise_chamfer(X if on_gpu else metrics.cloud_index(X), device=device, progress=progress,
+                                 desc=f"selection: Chamfer {n}x{n}", resume_dir=None if on_gpu else cache_dir)
+    if final is not None:
         atomic_save_npy(final, D)
-        if parts.exists():
-            for p in parts.glob("*.npy"):
-                p.unlink(missing_ok=True)
-            try:
-                parts.rmdir()
-            except OSError:
-                pass
     return D, False
 
 
@@ -259,7 +233,7 @@ class DiffusionMap:
 def diffusion_maps(
     D: np.ndarray,
     n_eigenpairs: int = DEFAULT_EIGENPAIRS,
-    epsilon: float | str = "knn",
+    epsilon: float | str = DataConfig.select_bandwidth,
     alpha: float = 1.0,
     t: float = 1.0,
 ) -> DiffusionMap:
@@ -330,7 +304,6 @@ def kmeans_representatives(embedding: np.ndarray, n: int, seed: int = 0, n_init:
         raise ValueError(f"need 1 <= n <= {N}, got {n}")
     if n == N:
         return np.arange(N), np.arange(N)
-    import warnings
 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="Number of distinct clusters")
@@ -351,7 +324,7 @@ def kmeans_representatives(embedding: np.ndarray, n: int, seed: int = 0, n_init:
         reps.append(new)
     reps = np.array(sorted(reps))
     renumber = {int(labels[r]): c for c, r in enumerate(reps)}
-    labels = np.array([renumber[int(l)] for l in labels])
+    labels = np.array([renumber[int(lab)] for lab in labels])
     return reps, labels
 
 
@@ -374,7 +347,7 @@ def cluster_selection(
     n: int,
     seed: int = 0,
     n_eigenpairs: int = DEFAULT_EIGENPAIRS,
-    epsilon: float | str = "knn",
+    epsilon: float | str = DataConfig.select_bandwidth,
     n_init: int = 10,
 ) -> ClusterSelection:
     """Diffusion maps of D, then k-means with n clusters and one representative each."""
@@ -451,7 +424,7 @@ def select_representatives(
     seed: int = 0,
     n_points: int = DEFAULT_POINTS,
     n_eigenpairs: int = DEFAULT_EIGENPAIRS,
-    epsilon: float | str = "knn",
+    epsilon: float | str = DataConfig.select_bandwidth,
     cache_dir: str | Path | None = None,
     device=None,
     progress: bool = True,

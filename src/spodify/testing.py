@@ -24,12 +24,14 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
 from spodify.encoder.artifact import SpectralArtifact, save_artifact
 from spodify.encoder.basis import SpectralBasis, fit_spectral_basis, project
-
+from spodify.encoder.limiter import apply_limiter
+from spodify.encoder.wavelet import dwt_lowpass, lowpass_shape
 
 
 def _orthonormal(m: int, r: int, rng: np.random.Generator, out: np.ndarray) -> None:
@@ -76,8 +78,12 @@ def make_synthetic_artifact(
     limiter: str = "tanh",
     resolution: int = 16,
     n_projected: int = 0,
+    categories: Sequence[str] | None = None,
 ) -> SpectralArtifact:
     """Write and load a synthetic artifact at `root`. rank defaults to min(n_fit, m).
+
+    categories: with names, every split's row i gets label i mod K (meta.json's "categories" and
+    "labels", as prepare writes them); None: an artifact without labels (one implicit category).
 
     Splits: n_fit fit rows, n_projected projected rows, and n_heldout rows in EACH of the
     validation and the test split (ids "fit_00000", "projected_…", "validation_…", "test_…";
@@ -94,6 +100,9 @@ def make_synthetic_artifact(
     meta = {"coeff_shape": list(coeff_shape), "limiter": limiter, "synthetic": basis, "seed": seed, "max_rank": r}
     ids = [f"fit_{i:05d}" for i in range(n_fit)]
     sizes = {"projected": n_projected, "validation": n_heldout, "test": n_heldout}
+    if categories:
+        meta["categories"] = list(categories)
+        meta["labels"] = {name: [i % len(categories) for i in range(k)] for name, k in {"fit": n_fit, **sizes}.items()}
     split_ids = {name: [f"{name}_{i:05d}" for i in range(k)] for name, k in sizes.items()}
     n_other = sum(sizes.values())
     if basis == "svd":
@@ -129,8 +138,6 @@ def _split_rows(alpha: np.ndarray, split_ids: dict[str, list[str]]) -> dict[str,
 
 def _shapes_artifact(root: Path, n_fit: int, n_heldout: int, R: int, rank: int | None, seed: int, limiter: str,
                      n_projected: int = 0) -> SpectralArtifact:
-    from spodify.encoder.limiter import apply_limiter
-    from spodify.encoder.wavelet import dwt_lowpass, lowpass_shape
 
     rng = np.random.default_rng(seed)
     settings = {"resolution": R, "pad": 0.05, "limiter": limiter, "tanh_scale": 1.0, "clip_value": 0.1,

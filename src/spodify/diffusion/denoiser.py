@@ -10,6 +10,15 @@ that (DiT-style adaptive layer norm, zero-initialised residual branches):
 
 so at initialisation F ≡ 0 and D(x; σ) = c_skip x. The modulation layers M_k of all
 blocks are one Linear (E → depth·2w): one matmul per step instead of `depth`.
+
+Class-conditional (num_classes = K > 0), as EDM's `class_labels`: a label embedding is added to
+the noise features before the embedding MLP,
+
+    e   = MLP(features(c_noise) + L[y])                       L: (K + 1, E), row K the null label
+
+so one network serves K categories and, trained with label dropout, the unconditional mixture
+(y = K, or labels None). num_classes = 0 builds no embedding: the same parameters, the same random
+initialisation and the same outputs as before labels existed (the embedding is created last).
 """
 
 from __future__ import annotations
@@ -73,7 +82,9 @@ class MLPDenoiser(nn.Module):
 
     d: feature dimension; width w and depth of the residual trunk; emb_dim E of the
     noise embedding; mlp_ratio sets each block's hidden width (w · mlp_ratio);
-    embedding: "fourier" (scale `fourier_scale`) or "positional".
+    embedding: "fourier" (scale `fourier_scale`) or "positional"; num_classes: K > 0 for a
+    class-conditional network (`forward(x, c_noise, class_labels)`, labels in 0..K, K the null
+    label), 0 for an unconditional one.
     """
 
     def __init__(
@@ -86,6 +97,7 @@ class MLPDenoiser(nn.Module):
         mlp_ratio: float = _DEFAULT.mlp_ratio,
         embedding: str = _DEFAULT.embedding,
         fourier_scale: float = _DEFAULT.fourier_scale,
+        num_classes: int = _DEFAULT.num_classes,
     ) -> None:
         super().__init__()
         self.d, self.width, self.depth = d, width, depth
@@ -106,9 +118,28 @@ class MLPDenoiser(nn.Module):
         self.out = nn.Linear(width, d)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
+        self.num_classes = int(num_classes)
+        if self.num_classes < 0:
+            raise ValueError(f"num_classes must be >= 0, got {num_classes}")
+        # last, so that num_classes = 0 draws the same initial weights as a network without labels
+        self.label_emb = nn.Embedding(self.num_classes + 1, emb_dim) if self.num_classes > 0 else None
 
-    def forward(self, x: Tensor, c_noise: Tensor) -> Tensor:
-        e = self.emb(self.features(c_noise))
+    @property
+    def null_label(self) -> int:
+        """The label that means "no category" (the unconditional mode learnt by label dropout)."""
+        return self.num_classes
+
+    def forward(self, x: Tensor, c_noise: Tensor, class_labels: Tensor | None = None) -> Tensor:
+        feats = self.features(c_noise)
+        if self.label_emb is not None:
+            if class_labels is None:
+                class_labels = torch.full((x.shape[0],), self.num_classes, dtype=torch.long, device=x.device)
+            feats = feats + self.label_emb(
+                class_labels.to(device=x.device, dtype=torch.long).reshape(-1).expand(x.shape[0])
+            )
+        elif class_labels is not None:
+            raise ValueError("class_labels given to an unconditional network (num_classes=0)")
+        e = self.emb(feats)
         mods = self.modulation(e).chunk(2 * self.depth, dim=1)
         h = self.inp(x)
         for k, block in enumerate(self.blocks):

@@ -22,7 +22,6 @@ from torch import Tensor, nn
 
 from spodify.config import LossConfig  # the defaults, defined once
 
-
 # ----------------------------------------------------------------------------- preconditioning
 
 
@@ -59,13 +58,21 @@ class EDMPrecond(nn.Module):
         self.model = model
         self.register_buffer("sigma_data", torch.tensor(float(sigma_data)))
 
-    def forward(self, x: Tensor, sigma: Tensor | float) -> Tensor:
-        """x: (B, d), σ: scalar or (B,) → D(x; σ): (B, d), in x's dtype."""
+    def forward(self, x: Tensor, sigma: Tensor | float, class_labels: Optional[Tensor] = None) -> Tensor:
+        """x: (B, d), σ: scalar or (B,), class_labels: (B,) or None → D(x; σ[, y]): (B, d), in x's dtype.
+
+        The labels reach the raw network only when given (`model(x, c_noise, class_labels)`), so a
+        network without a label input works as before."""
         dtype = x.dtype
         x = x.to(torch.float32)
         sigma = torch.as_tensor(sigma, dtype=torch.float32, device=x.device).reshape(-1, 1)
         sd = self.sigma_data
-        F_x = self.model(c_in(sigma, sd) * x, c_noise(sigma).flatten().expand(x.shape[0]))
+        c = c_noise(sigma).flatten().expand(x.shape[0])
+        F_x = (
+            self.model(c_in(sigma, sd) * x, c)
+            if class_labels is None
+            else self.model(c_in(sigma, sd) * x, c, class_labels)
+        )
         D_x = c_skip(sigma, sd) * x + c_out(sigma, sd) * F_x.to(torch.float32)
         return D_x.to(dtype)
 
@@ -82,12 +89,7 @@ def sample_training_sigma(
     return (rnd_normal * P_std + P_mean).exp()
 
 
-# Time steps and the sampler live in spodify.diffusion.sampling (sigmas, sample_heun, sample, invert);
-# these names stay importable from here for callers written before the split.
-from spodify.diffusion.sampling import Denoiser, get_sigmas_karras, invert, sample  # noqa: E402
-
 __all__ = [
-    "Denoiser",
     "c_skip",
     "c_out",
     "c_in",
@@ -95,7 +97,4 @@ __all__ = [
     "loss_weight",
     "EDMPrecond",
     "sample_training_sigma",
-    "get_sigmas_karras",
-    "sample",
-    "invert",
 ]

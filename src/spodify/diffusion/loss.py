@@ -26,11 +26,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Optional
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from spodify.config import LossConfig
 from spodify.diffusion.edm import loss_weight, sample_training_sigma
+from spodify.diffusion.normalize import AlphaNormalizer
 
 BASIS_MODES = ("closed_form", "materialize")
 
@@ -96,12 +98,14 @@ class SpoDifyLoss:
         y: Tensor,
         V: Optional[Tensor] = None,
         generator: Optional[torch.Generator] = None,
+        class_labels: Optional[Tensor] = None,
     ) -> LossTerms:
-        """y: (B, d) normalised clean features → per-sample LossTerms."""
+        """y: (B, d) normalised clean features (class_labels (B,): their categories, for a
+        class-conditional D) → per-sample LossTerms."""
         sigma = sample_training_sigma(y.shape[0], self.P_mean, self.P_std, device=y.device, generator=generator)
         weight = loss_weight(sigma, D.sigma_data)
         n = torch.randn(y.shape, device=y.device, dtype=y.dtype, generator=generator) * sigma
-        D_yn = D(y + n, sigma)
+        D_yn = D(y + n, sigma) if class_labels is None else D(y + n, sigma, class_labels)
         L_alpha = loss_alpha(D_yn, y, weight)
         if self.basis_mode == "closed_form":
             L_C = loss_basis_closed_form(D_yn, y, weight, self.s)
@@ -114,8 +118,8 @@ class SpoDifyLoss:
 
 
 def check_basis_shortcut(
-    alpha: "np.ndarray",
-    V: "np.ndarray",
+    alpha: np.ndarray,
+    V: np.ndarray,
     batch_size: int = 64,
     seed: int = 0,
     dtype: torch.dtype = torch.float64,
@@ -128,10 +132,6 @@ def check_basis_shortcut(
     blocks, so a 130³ basis needs no extra memory). D is α̂ plus EDM training noise
     of random level, i.e. what the denoiser outputs early in training.
     """
-    import numpy as np
-
-    from spodify.diffusion.normalize import AlphaNormalizer
-
     g = torch.Generator().manual_seed(seed)
     norm = AlphaNormalizer.fit(alpha)
     rows = torch.randint(0, alpha.shape[0], (batch_size,), generator=g)

@@ -29,7 +29,6 @@ from spodify.config import ALPHA_NORMALIZATIONS
 Array = np.ndarray | Tensor
 
 
-NORMALIZATIONS = ALPHA_NORMALIZATIONS
 
 
 @dataclass
@@ -41,7 +40,7 @@ class AlphaNormalizer:
 
     @classmethod
     def fit(cls, alpha: np.ndarray, eps: float = 1e-12, kind: str = "minmax") -> "AlphaNormalizer":
-        """Statistics of training rows α: (n, d) for one of NORMALIZATIONS."""
+        """Statistics of training rows α: (n, d) for one of ALPHA_NORMALIZATIONS."""
         alpha = np.asarray(alpha, dtype=np.float64)
         if alpha.ndim != 2 or alpha.shape[0] < 1:
             raise ValueError(f"need training features of shape (n >= 1, d), got {alpha.shape}")
@@ -52,7 +51,7 @@ class AlphaNormalizer:
             scale = std if kind == "standard" else np.full_like(std, np.sqrt(np.mean(std**2)))
             lo, hi = mean - 3 * scale, mean + 3 * scale
         else:
-            raise ValueError(f"alpha_normalization must be one of {NORMALIZATIONS}, got {kind!r}")
+            raise ValueError(f"alpha_normalization must be one of {ALPHA_NORMALIZATIONS}, got {kind!r}")
         flat = (hi - lo) <= eps * max(1.0, float(np.abs(alpha).max()))
         lo = np.where(flat, lo - 0.5, lo)
         hi = np.where(flat, hi + 0.5, hi)
@@ -82,4 +81,4 @@ def _like(stat: np.ndarray, x: Array) -> Array:
     return stat
 
 
-__all__ = ["AlphaNormalizer", "NORMALIZATIONS"]
+__all__ = ["AlphaNormalizer"]

@@ -9,7 +9,7 @@ so a new schedule or a new solver is one function:
 
 The ODE is dx/dσ = (x − D(x; σ)) / σ. Heun's method costs two denoiser evaluations per
 step except the last one, to σ = 0, which is Euler: N steps, 2N − 1 evaluations.
-Optional churn s_churn adds noise back as in Algorithm 2. Time steps and the state
+Optional churn S_churn adds noise back as in Algorithm 2. Time steps and the state
 are float64; the state is cast to the model's dtype only for the denoiser call
 (`float64_denoiser`, shared by sampling and inversion).
 
@@ -123,17 +123,18 @@ def sample_heun(
     sigmas: Tensor,
     callback: Optional[Callable[[dict], None]] = None,
     disable: bool = True,
-    s_churn: float = _S.S_churn,
-    s_tmin: float = _S.S_min,
-    s_tmax: float = _S.S_max,
-    s_noise: float = _S.S_noise,
+    S_churn: float = _S.S_churn,
+    S_min: float = _S.S_min,
+    S_max: float = _S.S_max,
+    S_noise: float = _S.S_noise,
     generator: Optional[torch.Generator] = None,
 ) -> Tensor:
     """EDM Algorithm 2: Heun's 2nd-order method from σ_0 down the schedule `sigmas`.
 
     model(x: (B, d), σ: (B,)) → D(x; σ): (B, d). x: (B, d) at noise level sigmas[0]
-    (latents × σ_0). A step to σ = 0 is Euler. With s_churn = 0 it is deterministic (pure
-    ODE). `callback` gets {"i", "x", "sigma", "sigma_hat", "denoised"} after each step.
+    (latents × σ_0). A step to σ = 0 is Euler. With S_churn = 0 it is deterministic (pure
+    ODE); the churn knobs are spelt as in the paper and SamplerConfig (k-diffusion's s_churn, s_tmin, …).
+    `callback` gets {"i", "x", "sigma", "sigma_hat", "denoised"} after each step.
     Returns x at sigmas[-1], float64 (B, d).
     """
     D = float64_denoiser(model)
@@ -146,11 +147,11 @@ def sample_heun(
         x_cur = x_next
 
         # Increase noise temporarily (churn).
-        gamma = min(s_churn / num_steps, math.sqrt(2) - 1) if s_churn > 0 and s_tmin <= t_host[i] <= s_tmax else 0.0
+        gamma = min(S_churn / num_steps, math.sqrt(2) - 1) if S_churn > 0 and S_min <= t_host[i] <= S_max else 0.0
         t_hat = t_cur + gamma * t_cur
         if gamma > 0:
             eps = torch.randn(x_cur.shape, dtype=torch.float64, device=x_cur.device, generator=generator)
-            x_hat = x_cur + (t_hat**2 - t_cur**2).sqrt() * s_noise * eps
+            x_hat = x_cur + (t_hat**2 - t_cur**2).sqrt() * S_noise * eps
         else:
             x_hat = x_cur
 
@@ -210,7 +211,7 @@ def sample(
     """
     t_steps = sigmas(num_steps, sigma_min, sigma_max, rho, device=latents.device)
     return sample_heun(denoiser, latents.to(torch.float64) * t_steps[0], t_steps, callback=callback, disable=not progress,
-                       s_churn=S_churn, s_tmin=S_min, s_tmax=S_max, s_noise=S_noise, generator=generator)
+                       S_churn=S_churn, S_min=S_min, S_max=S_max, S_noise=S_noise, generator=generator)
 
 
 def invert(

@@ -7,6 +7,7 @@ callable, at any depth of the config) is refused with the key and the target it 
 
   NETWORK_TARGETS    model._target_, guide.model._target_ (spodify.diffusion.denoiser's networks)
   OPTIMIZER_TARGETS  optim._target_ (torch.optim)
+  SCHEDULER_TARGETS  scheduler._target_ (spodify.training.schedule)
   check_target(target, key, allowed, where)   one `_target_`
   check_config_targets(cfg, where)            every `_target_` in a training config, nested ones included
 """
@@ -18,11 +19,13 @@ from typing import Any
 
 NETWORK_TARGETS = ("spodify.diffusion.denoiser.MLPDenoiser",)
 OPTIMIZER_TARGETS = ("torch.optim.AdamW", "torch.optim.Adam", "torch.optim.SGD")
+SCHEDULER_TARGETS = ("spodify.training.schedule.WarmupStableDecay",)
 # Which allow-list each `_target_` of a training config answers to (its dotted key without "._target_").
 TARGETS_BY_KEY: dict[str, tuple[str, ...]] = {
     "model": NETWORK_TARGETS,
     "guide.model": NETWORK_TARGETS,
     "optim": OPTIMIZER_TARGETS,
+    "scheduler": SCHEDULER_TARGETS,
 }
 
 
@@ -62,4 +65,4 @@ def check_config_targets(cfg: Any, where: str = "config") -> None:
         check_target(target, f"{key}._target_" if key else "_target_", TARGETS_BY_KEY.get(key, ()), where)
 
 
-__all__ = ["ForbiddenTargetError", "NETWORK_TARGETS", "OPTIMIZER_TARGETS", "TARGETS_BY_KEY", "check_config_targets", "check_target"]
+__all__ = ["ForbiddenTargetError", "NETWORK_TARGETS", "OPTIMIZER_TARGETS", "SCHEDULER_TARGETS", "TARGETS_BY_KEY", "check_config_targets", "check_target"]

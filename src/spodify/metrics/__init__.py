@@ -36,7 +36,14 @@ from .generation import (
 )
 from .memorization import novelty_verdict
 from .mesh_quality import mesh_components, mesh_quality
-from .pointclouds import meshes_to_pointclouds, normalize_unit_cube, normalize_unit_sphere, sample_surface
+from .pointclouds import (
+    mesh_pointcloud,
+    meshes_to_pointclouds,
+    normalize_unit_cube,
+    normalize_unit_sphere,
+    sample_surface,
+    usable_pointclouds,
+)
 
 __all__ = [
     "CloudGrid",
@@ -61,6 +68,8 @@ __all__ = [
     "novelty_verdict",
     "mesh_quality",
     "meshes_to_pointclouds",
+    "mesh_pointcloud",
+    "usable_pointclouds",
     "normalize_unit_cube",
     "normalize_unit_sphere",
     "sample_surface",

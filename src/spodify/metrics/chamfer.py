@@ -9,70 +9,22 @@ with *squared* Euclidean distances, summed over the two directions (not averaged
 Units: squared length. point-cloud-utils' ``chamfer_distance`` is a different
 quantity (plain, not squared, distances).
 
-Two engines, chosen by ``pairwise_chamfer(engine=...)`` (``"auto"``: torch on CUDA,
-kdtree otherwise); both give the same nearest neighbours, so the same matrices to float
-rounding (tests/test_chamfer_engine.py).
-
-**kdtree** (CPU, exact; :mod:`spodify.metrics.nn_kernels`): every cloud is indexed once
-(:func:`cloud_index`: balanced k-d leaves of 16 points with tight boxes). For each leaf
-of one cloud the other's leaves are screened by box gap against the largest current
-minimum of the leaf's points, then by each point's own gap to the leaf's box against
-its own minimum; only the surviving 16 x 16 blocks of distances are computed. A skipped
-block cannot lower any minimum (every computed distance to a box is at least the
-computed gap to it, the gaps being computed in the same arithmetic), so every minimum is
-the brute-force one. Distances are computed directly, ``(a - b)^2`` summed over x, y, z,
-in the clouds' dtype, and the two means are summed in float64. For float32 clouds, with
-``u = 2^-24``, each squared difference carries at most three roundings and the two
-additions of non-negative terms two more, so ``|d~ - d| <= 5u d = 3e-7 d``; the engine's
-minima are those of float32 brute force, so every per-point minimum, and hence the CD,
-is within 3e-7 relative of the exact value (well inside 1e-6). Float64 clouds
-are computed in float64. Pairs are grouped in square tiles (32 x 32 clouds; smaller for
-small matrices, so that there are about 16), run by worker threads (Python threads: the
-kernel releases the GIL) that take the next tile when they finish one, so a thread that
-a shared machine deschedules delays only its own tile (numba's ``prange`` splits the
-work statically, and one descheduled thread would hold up all); with ``resume_dir``
-every finished tile is kept and an interrupted call resumes. :func:`nearest_chamfer`
-finds each cloud's nearest cloud of another set (novelty; MMD / COV / 1-NNA in
-:func:`spodify.metrics.generation.generation_metrics`) without the matrix, with the
-same results as the matrix's ``min`` / ``argmin`` bit for bit.
-
-**Grid lower bound** (:func:`chamfer_lower_bound`, :class:`CloudGrid`): the unit cube is
-cut into ``G^3`` cells (G = 16; border cells extend to infinity outwards, so any point of
-any cloud is in exactly one cell box). Per cloud A: ``h_A(c)``, the share of its points in
-cell c, and ``ell_A(c)``, the squared distance from cell c's box to the nearest point of
-A (exact nearest-neighbour search down A's tree, stored rounded *down* as float32). A
-point a in cell c is at least ``sqrt(ell_B(c))`` from every point of B, so
-``mean_a min_b |a - b|^2 >= sum_c h_A(c) ell_B(c)`` and
-``CD(A, B) >= h_A . ell_B + h_B . ell_A``, for any clouds, in or outside the cube. It
-costs one gather per occupied cell of either cloud (a few hundred for a 2048-point
-surface). The search tries candidates in ascending bound and stops at the first whose
-bound, less a 1e-6 relative margin (the engine's CD is within 3.1e-7 of the exact one),
-exceeds the best CD found; the pairs it does compute also stop as soon as their partial
-sums plus the bound of the points still to do exceed the best. Proof and counts:
-:func:`nearest_chamfer`, docs/performance.md.
-
-**torch** (GPU; also runs on CPU): brute force, squared distances by the expansion
-``|a|^2 + |b|^2 - 2 a.b``, written as one batched matrix product of augmented
-coordinates ``[-2a, 1, |a|^2] . [b, |b|^2, 1]``, in float32 by default; the two
-nearest-neighbour minima are taken per block and clamped at 0
-(``clamp(min(d)) == min(clamp(d))``). Blocks of ``B`` pairs times ``Pc`` points of A by
-all ``Q`` points of B keep the distance tile under ``max_block_bytes``. Absolute error
-of a squared distance is about ``1e-7 * (|a|^2 + |b|^2)``, i.e. ~1e-7 for normalised
-shapes, against typical CDs of 1e-4..1e-2; pass ``dtype=torch.float64`` when comparing
-near-identical clouds. It uses torch's current thread setting and changes nothing
-global; on a shared CPU two OpenMP threads collapse (every small op waits for a
-descheduled partner), which is why the CPU default is the kdtree engine.
-
-Timings of both: docs/performance.md (``benchmarks/metrics.py``). The work is
-``N x M`` pairs, or ``N (N - 1) / 2`` for ``Y = None``.
+Two engines (``pairwise_chamfer(engine=...)``, ``"auto"``: torch on CUDA, kdtree otherwise),
+the same nearest neighbours, so the same matrices to float rounding (tests/test_chamfer_engine.py):
+**kdtree** (CPU, exact, :mod:`spodify.metrics.nn_kernels`; resumable tiles with ``resume_dir``)
+and **torch** (batched brute force, GPU). The grid lower bound (:func:`chamfer_lower_bound`) lets
+:func:`nearest_chamfer` skip most pairs with the same results as the matrix's min / argmin.
+How each works, its error bounds and timings: docs/performance.md, "How the Chamfer engine works".
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 import os
 import shutil
+import time
 from collections import OrderedDict
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
@@ -85,6 +37,7 @@ import torch
 from tqdm.auto import tqdm
 
 from spodify.device import resolve_device
+from spodify.io import atomic_save_npy
 
 __all__ = ["CloudGrid", "CloudIndex", "NearestStats", "chamfer_distance", "chamfer_lower_bound", "cloud_grid", "cloud_index",
            "default_threads", "nearest_chamfer", "pairwise_chamfer", "pairwise_emd"]
@@ -282,8 +235,6 @@ def _kd_matrix(
 ) -> np.ndarray:
     """(N, M) float64 Chamfer matrix by the exact engine; see :func:`pairwise_chamfer`.
     ``tile``: tile side (default :func:`_tile_size`)."""
-    from spodify.io import atomic_save_npy
-
     from . import nn_kernels
 
     symmetric = iy is None
@@ -576,10 +527,7 @@ def nearest_chamfer(
     Returns:
         ``(distances (N,) float64, indices (N,) int64)`` [, ``NearestStats``].
     """
-    import logging
-    import time
 
-    from spodify.io import atomic_save_npy
 
     from . import nn_kernels
 

@@ -59,7 +59,16 @@ from scipy.stats import entropy
 
 from spodify.device import resolve_device
 
-from .chamfer import ArrayLike, CloudIndex, _as_clouds, _to_f64, cloud_index, nearest_chamfer, pairwise_chamfer, pairwise_emd
+from .chamfer import (
+    ArrayLike,
+    CloudIndex,
+    _as_clouds,
+    _to_f64,
+    cloud_index,
+    nearest_chamfer,
+    pairwise_chamfer,
+    pairwise_emd,
+)
 
 __all__ = [
     "mmd_cov",

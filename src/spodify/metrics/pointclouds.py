@@ -29,6 +29,8 @@ __all__ = [
     "normalize_unit_cube",
     "normalize_unit_sphere",
     "meshes_to_pointclouds",
+    "mesh_pointcloud",
+    "usable_pointclouds",
 ]
 
 Normalization = Literal["unit_cube", "unit_sphere"] | None
@@ -161,6 +163,61 @@ def normalize_unit_sphere(
     return (q / r * radius).astype(dtype)
 
 
+def _usable(mesh: trimesh.Trimesh | None) -> bool:
+    return mesh is not None and isinstance(mesh, trimesh.Trimesh) and len(mesh.faces) > 0 and float(mesh.area) > 0
+
+
+def mesh_pointcloud(mesh: trimesh.Trimesh, n_points: int, seed: int, index: int, normalization: Normalization = "unit_cube") -> np.ndarray:
+    """The evaluation cloud of one mesh: ``(n_points, 3)`` float32.
+
+    Sampled with ``numpy.random.SeedSequence([seed, index])`` (deterministic, independent between
+    indices, whatever the other meshes); ``"unit_cube"`` uses the bounding box of the mesh's faces
+    (the paper normalises shapes, not samples), so the cloud lies inside ``[-0.5, 0.5]^3``;
+    ``"unit_sphere"`` uses :func:`normalize_unit_sphere` on the sampled points (mean centre,
+    radius 1); ``None`` keeps the mesh coordinates.
+    """
+    pts = sample_surface(mesh, n_points, seed=np.random.SeedSequence([seed, index]))
+    if normalization == "unit_cube":
+        used = np.asarray(mesh.vertices, dtype=np.float64)[np.unique(np.asarray(mesh.faces))]
+        center, extent = _bbox_center_scale(used)
+        if extent.item() <= 0:
+            raise ValueError("zero extent")
+        pts = ((pts.astype(np.float64) - center) / extent).astype(np.float32)
+    elif normalization == "unit_sphere":
+        pts = normalize_unit_sphere(pts)
+    return pts
+
+
+def _check_args(normalization: Normalization, seed: int) -> None:
+    if normalization not in ("unit_cube", "unit_sphere", None):
+        raise ValueError(f"unknown normalization {normalization!r}; choose unit_cube or unit_sphere")
+    if seed < 0:
+        raise ValueError("seed must be a non-negative integer")
+
+
+def usable_pointclouds(
+    meshes: Sequence[trimesh.Trimesh | None],
+    n_points: int = 2048,
+    seed: int = 0,
+    normalization: Normalization = "unit_cube",
+    first_index: int = 0,
+    progress: bool = False,
+    desc: str = "sampling",
+) -> tuple[np.ndarray, list[int]]:
+    """The clouds (K, P, 3) float32 of the meshes that have a surface, and their indices in `meshes`.
+
+    Meshes that are None, empty or of zero area (a generated shape that decoded to nothing) are
+    left out, not raised. Mesh ``j`` is the ``first_index + j``-th of its set (`mesh_pointcloud`'s
+    index), so a set sampled in chunks gets the same clouds as in one call.
+    """
+    _check_args(normalization, seed)
+    keep = [j for j, m in enumerate(meshes) if _usable(m)]
+    out = np.empty((len(keep), n_points, 3), dtype=np.float32)
+    for k, j in enumerate(tqdm(keep, desc=desc, unit="mesh", disable=not progress)):
+        out[k] = mesh_pointcloud(meshes[j], n_points, seed, first_index + j, normalization)
+    return out, keep
+
+
 def meshes_to_pointclouds(
     meshes: Sequence[trimesh.Trimesh | None],
     n_points: int = 2048,
@@ -168,17 +225,9 @@ def meshes_to_pointclouds(
     normalization: Normalization = "unit_cube",
     progress: bool = True,
 ) -> np.ndarray:
-    """Sample every mesh and normalise each cloud: the evaluation protocol in one call.
-
-    Mesh ``i`` is sampled with ``numpy.random.SeedSequence([seed, i])``, so clouds are
-    deterministic, independent between meshes (two identical meshes at different
-    indices get different samples, as with independently drawn data sets) and do not
-    depend on the other meshes in the list.
-
-    ``"unit_cube"`` uses the bounding box of the mesh's faces (the paper normalises
-    shapes, not samples), so the cloud lies inside ``[-0.5, 0.5]^3``; ``"unit_sphere"``
-    uses :func:`normalize_unit_sphere` on the sampled points (mean centre, radius 1);
-    ``None`` keeps the mesh coordinates.
+    """Sample every mesh and normalise each cloud: the evaluation protocol in one call
+    (`mesh_pointcloud` for mesh ``i`` with index ``i``; evaluate.py samples through
+    `usable_pointclouds`, the same clouds with unusable meshes left out instead of raised).
 
     Args:
         meshes: sequence of ``N`` triangle meshes.
@@ -193,27 +242,12 @@ def meshes_to_pointclouds(
     Raises:
         ValueError: naming the index of the first None, empty or zero-area mesh.
     """
-    if normalization not in ("unit_cube", "unit_sphere", None):
-        raise ValueError(f"unknown normalization {normalization!r}")
-    if seed < 0:
-        raise ValueError("seed must be a non-negative integer")
+    _check_args(normalization, seed)
     out = np.empty((len(meshes), n_points, 3), dtype=np.float32)
     for i, mesh in enumerate(tqdm(meshes, desc="sampling", unit="mesh", disable=not progress)):
         mesh = _check_mesh(mesh, i)
         try:
-            pts = sample_surface(mesh, n_points, seed=np.random.SeedSequence([seed, i]))
+            out[i] = mesh_pointcloud(mesh, n_points, seed, i, normalization)
         except ValueError as e:
             raise ValueError(f"mesh at index {i}: {e}") from e
-        if normalization == "unit_cube":
-            used = np.asarray(mesh.vertices, dtype=np.float64)[np.unique(np.asarray(mesh.faces))]
-            center, extent = _bbox_center_scale(used)
-            if extent.item() <= 0:
-                raise ValueError(f"mesh at index {i} has zero extent")
-            pts = ((pts.astype(np.float64) - center) / extent).astype(np.float32)
-        elif normalization == "unit_sphere":
-            try:
-                pts = normalize_unit_sphere(pts)
-            except ValueError as e:
-                raise ValueError(f"mesh at index {i}: {e}") from e
-        out[i] = pts
     return out

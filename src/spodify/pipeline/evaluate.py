@@ -21,13 +21,16 @@ the run's settings and timings, in one file that opens from disk.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
 import json
 import math
+import os
 import time
-from dataclasses import dataclass
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
@@ -36,9 +39,16 @@ import trimesh
 import yaml
 from tqdm.auto import tqdm
 
+from spodify.baselines import BASELINES, baseline_alpha
+from spodify.config import POINTCLOUD_NORMALIZATIONS, DataConfig, EvaluateConfig
 from spodify.data.meshio import MESH_SUFFIXES, MeshError, load_mesh
+from spodify.data.sources import list_sources
+from spodify.encoder.decode import decode_features
 from spodify.io import atomic_save_npy, atomic_write_bytes, atomic_write_json, atomic_write_text
+from spodify.metrics import generation_metrics, mesh_quality, novelty, novelty_verdict, usable_pointclouds
+from spodify.pipeline.generate import find_checkpoint, generate_samples, load_model, samples_key
 from spodify.timing import Stopwatch
+from spodify.validation import validate_config
 
 METRIC_COLUMNS = ("mmd_cd", "cov_cd", "nna_cd", "jsd")
 QUALITY_COLUMNS = (*METRIC_COLUMNS, "novelty_median", "novelty_ratio", "single_component", "watertight", "mean_components", "with_floaters")
@@ -56,65 +66,6 @@ HEADERS = {
     "mean_components": "components (mean)",
     "with_floaters": "with floaters %",
 }
-
-
-@dataclass
-class EvaluateConfig:
-    """evaluate.py: give run_dir, or samples + references (folders of meshes), or sweep_dir.
-
-    num_samples: generated shapes to score (None: as many as references, the protocol);
-    n_points: points per shape; normalization: unit_cube (paper) | unit_sphere;
-    max_references: cap on references (None: all);
-    emd: also MMD / COV / 1-NNA with the earth mover's distance (off by default: far slower
-    than Chamfer per pair, docs/performance.md); emd_method: auction (default; never below
-    the exact EMD and at most emd_eps, in length units, above it) | exact (scipy's optimal
-    assignment) | sinkhorn (point-cloud-utils, biased low, comparison only); emd_eps: the
-    auction's final epsilon (> 0); see spodify.metrics.pairwise_emd;
-    split: the references, one of the artifact's reference splits: test (the default, for the
-    tables) | validation (for choosing settings); every table and metrics.json say which;
-    novelty_train: training rows that shape novelty searches (None: every one, fit and projected
-    alike, the paper's protocol; N: the first N, fit rows first — not the protocol, and
-    metrics.json's `novelty_train_rows` says so; 0: no novelty);
-    baselines: with run_dir, also score the oracle (training shapes decoded through the same
-    basis) and a Gaussian fitted to the training α on the same references (spodify.baselines);
-    chamfer_threads: CPU threads of the Chamfer engine (None: all CPUs of this process);
-    workers: processes that load and sample the source meshes of a run's references and training
-    shapes (None: the CPUs of this process; the clouds do not depend on it);
-    mesh_format: the file format of the samples evaluate draws into <run>/samples (ply: binary, written
-    and read back in ~5 ms a mesh against ~85 ms for obj — 80 s of a 1000-sample evaluation);
-    guidance: with run_dir, the autoguidance weight to sample with (None: the run's guide.weight;
-    1: the main network alone), guidance_interval: [lo, hi], the σ range where it applies (None:
-    the run's guide.sigma_lo/hi); samples drawn at another weight or interval are drawn again;
-    finished Chamfer matrices (and the tiles of an interrupted one) are kept under
-    <cache_dir>/chamfer, keyed by the clouds' bytes, so a rerun or a resumed run reuses them.
-    """
-
-    run_dir: Optional[str] = None
-    samples: Optional[str] = None
-    references: Optional[str] = None
-    train: Optional[str] = None
-    sweep_dir: Optional[str] = None
-    out_dir: Optional[str] = None
-    num_samples: Optional[int] = None
-    max_references: Optional[int] = None
-    split: str = "test"
-    novelty_train: Optional[int] = None
-    baselines: bool = True
-    chamfer_threads: Optional[int] = None
-    workers: Optional[int] = None
-    mesh_format: str = "ply"
-    guidance: Optional[float] = None
-    guidance_interval: Optional[list[float]] = None
-    n_points: int = 2048
-    normalization: str = "unit_cube"
-    seed: int = 0
-    emd: bool = False
-    emd_method: str = "auction"
-    emd_eps: float = 1e-4
-    device: str = "auto"
-    regenerate: bool = False
-    progress: bool = True
-    cache_dir: str = ".cache"
 
 
 def load_mesh_folder(folder: str | Path, limit: int | None = None) -> tuple[list[str], list[trimesh.Trimesh]]:
@@ -135,19 +86,13 @@ def load_mesh_folder(folder: str | Path, limit: int | None = None) -> tuple[list
     return names, meshes
 
 
-def pointclouds(meshes: Sequence[trimesh.Trimesh | None], n_points: int, seed: int, normalization: str, desc: str) -> tuple[np.ndarray, list[int]]:
-    """(K, P, 3) normalised clouds of the non-empty meshes, and their indices."""
-    from spodify.metrics import normalize_unit_cube, normalize_unit_sphere, sample_surface
-
-    keep = [i for i, m in enumerate(meshes) if m is not None and len(m.faces) > 0 and m.area > 0]
-    clouds = np.stack([sample_surface(meshes[i], n_points, seed=seed + i) for i in tqdm(keep, desc=desc, unit="mesh")]) if keep else np.zeros((0, n_points, 3), np.float32)
-    if normalization == "unit_cube":
-        clouds = normalize_unit_cube(clouds) if len(clouds) else clouds
-    elif normalization == "unit_sphere":
-        clouds = normalize_unit_sphere(clouds) if len(clouds) else clouds
-    else:
+def pointclouds(meshes: Sequence[trimesh.Trimesh | None], n_points: int, seed: int, normalization: str, desc: str,
+                first_index: int = 0) -> tuple[np.ndarray, list[int]]:
+    """(K, P, 3) normalised clouds of the non-empty meshes, and their indices: the protocol's one
+    definition (`spodify.metrics.usable_pointclouds`), with the progress bar of this evaluation."""
+    if normalization not in POINTCLOUD_NORMALIZATIONS:
         raise ValueError(f"unknown normalization {normalization!r}; choose unit_cube or unit_sphere")
-    return clouds.astype(np.float32), keep
+    return usable_pointclouds(meshes, n_points, seed, normalization, first_index=first_index, progress=bool(desc), desc=desc)
 
 
 def evaluate_sets(
@@ -170,8 +115,6 @@ def evaluate_sets(
     for the novelty picture (default: train[i]). Stage times go to `timer` and to
     metrics.json's `stage_seconds`.
     """
-    from spodify.metrics import generation_metrics, mesh_quality, novelty
-
     cfg = cfg or EvaluateConfig()
     timer = timer or Stopwatch()
     out_dir = Path(out_dir)
@@ -313,7 +256,6 @@ def evaluate_folders(cfg: EvaluateConfig) -> dict[str, Any]:
     timer = Stopwatch()
     result = evaluate_sets(samples, refs, out, train, cfg, {"samples": str(cfg.samples), "references": str(cfg.references)}, timer=timer)
     if train and "novelty_median" in result:
-        from spodify.metrics import novelty, novelty_verdict
 
         with timer.step("novelty"):  # no basis, no oracle: the training meshes sampled afresh are the copies
             t_pc, _ = pointclouds(train, cfg.n_points, cfg.seed + 2_000_003, cfg.normalization, "points: training")
@@ -434,9 +376,6 @@ def evaluate_sweep(cfg: EvaluateConfig, evaluate_run) -> list[dict]:
 def _source_meshes(artifact_meta: dict, ids: Sequence[str], desc: str, progress: bool = True) -> list[trimesh.Trimesh | None]:
     """The source meshes of artifact shape ids (procedural or files), in the given order; None
     (reported) where a source is gone or unreadable."""
-    from spodify.config import DataConfig
-    from spodify.data.sources import list_sources
-
     data = DataConfig(**{k: v for k, v in artifact_meta["data"].items() if k in DataConfig.__dataclass_fields__})
     by_id = {s.id: s for s in list_sources(data)}
     out: list[trimesh.Trimesh | None] = []
@@ -449,7 +388,7 @@ def _source_meshes(artifact_meta: dict, ids: Sequence[str], desc: str, progress:
     return out
 
 
-POINTCLOUD_CACHE_VERSION = 1  # bump when pointclouds() could give other clouds for the same inputs
+POINTCLOUD_CACHE_VERSION = 2  # bump when pointclouds() could give other clouds for the same inputs (2: metrics.mesh_pointcloud)
 
 
 def _row_keys(artifact) -> dict[str, str]:
@@ -463,7 +402,7 @@ def _row_keys(artifact) -> dict[str, str]:
 
 def artifact_clouds(artifact, ids: Sequence[str], cfg: EvaluateConfig, seed: int, desc: str) -> tuple[np.ndarray, list[int]]:
     """Clouds (K, P, 3) of the source meshes of artifact shape ids, sampled as `pointclouds` does
-    (mesh i with seed + i), and the indices into `ids` that have one; cached by content.
+    (mesh i with index i), and the indices into `ids` that have one; cached by content.
 
     The cache file (<cache_dir>/pointclouds/<key>.npy, its ids beside it in <key>.json, written
     last) is keyed by every shape's store key (encoder settings + source content; the artifact's
@@ -491,25 +430,18 @@ CLOUD_CHUNK = 64  # source meshes per worker task
 
 
 def _cloud_chunk(meta: dict, ids: list[str], start: int, n_points: int, seed: int, normalization: str) -> tuple[np.ndarray, list[int]]:
-    """Worker: clouds of the source meshes ids (the j-th sampled with seed + start + j) and their
+    """Worker: clouds of the source meshes ids (the j-th sampled as index start + j) and their
     indices start + j; shapes that cannot be loaded are left out (and reported)."""
-    import contextlib
-    import io as _io
-
-    with contextlib.redirect_stderr(_io.StringIO()):  # one bar for the whole set, not one per chunk
+    with contextlib.redirect_stderr(io.StringIO()):  # one bar for the whole set, not one per chunk
         meshes = _source_meshes(meta, ids, "source meshes", progress=False)
-        clouds, keep = pointclouds(meshes, n_points, seed + start, normalization, "")
+        clouds, keep = pointclouds(meshes, n_points, seed, normalization, "", first_index=start)
     return clouds, [start + k for k in keep]
 
 
 def _source_clouds(meta: dict, ids: list[str], cfg: EvaluateConfig, seed: int, desc: str) -> tuple[np.ndarray, list[int]]:
     """Clouds of the source meshes of ids, loaded and sampled in cfg.workers processes (chunks of
     CLOUD_CHUNK); the same clouds as `pointclouds(_source_meshes(...), ..., seed, ...)` whatever the
-    worker count (mesh i is sampled with seed + i)."""
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
+    worker count (mesh i is sampled as index i)."""
     workers = int(cfg.workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
     chunks = [(ids[a : a + CLOUD_CHUNK], a) for a in range(0, len(ids), CLOUD_CHUNK)]
     parts: list[tuple[np.ndarray, list[int]]] = []
@@ -535,8 +467,6 @@ SAMPLE_BATCH = 64  # rows per sampler call when evaluate draws a run's samples (
 def _samples_for(generator, artifact, sample_dir: Path, n: int, cfg: EvaluateConfig) -> dict:
     """generation.json of the run's samples, drawn again unless what made them (`samples_key`:
     weights, count, seed, sampler settings, guidance) is what this evaluation asks for."""
-    from spodify.pipeline.generate import generate_samples, samples_key
-
     gen_path = sample_dir / "generation.json"
     gen = json.loads(gen_path.read_text()) if gen_path.exists() else {}
     key = samples_key(generator, n, SAMPLE_BATCH, cfg.seed, dict(generator.sampler))
@@ -552,14 +482,15 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
     """run_dir=<training run>: sample (or reuse samples made the same way), score against one
     reference split (cfg.split), with the oracle and Gaussian rows and novelty against every
     training row; writes <run>/eval/metrics.{json,md,csv}, efficiency.*, pictures."""
-    from spodify.metrics import novelty, novelty_verdict
-    from spodify.pipeline.generate import find_checkpoint, load_model
-
     timer = Stopwatch()
     run_dir = Path(cfg.run_dir)
     with timer.step("load"):
         generator, artifact = load_model(find_checkpoint(run_dir), cfg.device)
-        generator.set_guidance(getattr(cfg, "guidance", None), getattr(cfg, "guidance_interval", None))
+        generator.set_guidance(getattr(cfg, "guidance", None), getattr(cfg, "guidance_interval", None), getattr(cfg, "guidance_mode", None))
+    if generator.num_classes:  # a class-conditional run: the tables per category and for the mixture (issue 28)
+        from spodify.pipeline.evaluate_categories import evaluate_run_per_category
+
+        return evaluate_run_per_category(cfg, generator, artifact, run_dir, timer)
     split_ids = artifact.split_ids(cfg.split)  # never a fit or projected row: a model trains on those
     ref_ids = split_ids[: cfg.max_references] if cfg.max_references else split_ids
     if not ref_ids:
@@ -651,9 +582,6 @@ def evaluate_baselines(artifact, train_alpha: np.ndarray, ref_pc: np.ndarray, tr
                        cfg: EvaluateConfig, train_mesh: Callable[[int], trimesh.Trimesh] | None = None) -> dict[str, dict]:
     """The oracle and the Gaussian-α baseline (spodify.baselines), n shapes each, decoded through the
     run's basis and scored against the same reference clouds; each writes <out>/baselines/<name>/."""
-    from spodify.baselines import BASELINES, baseline_alpha
-    from spodify.encoder.decode import decode_features
-
     rows = {}
     for kind in BASELINES:
         # the runs of a λ sweep share artifact, d and references: score each baseline once per process
@@ -687,6 +615,7 @@ BASELINE_KEY_IGNORES = {
     "sweep_dir": "each run's artifact, α and references are in the key", "out_dir": "where the rows are written, not what they hold",
     "baselines": "whether baselines run at all", "chamfer_threads": "the same distances on more threads",
     "guidance": "the trained model's sampling, not a baseline's", "guidance_interval": "the trained model's sampling, not a baseline's",
+    "guidance_mode": "the trained model's sampling, not a baseline's",
     "device": "the same numbers on another device", "regenerate": "the trained model's samples, not a baseline's",
     "progress": "progress bars", "cache_dir": "where Chamfer matrices are cached (keyed by the clouds' bytes)",
     "workers": "the same clouds from more processes", "mesh_format": "the file format of the trained model's samples",
@@ -696,8 +625,6 @@ BASELINE_KEY_IGNORES = {
 def baseline_key(kind: str, artifact_hash: str, train_alpha: np.ndarray, n: int, refs, train, cfg: EvaluateConfig) -> tuple:
     """What a baseline's scores depend on: its kind, the artifact, the training α (their bytes), n, the
     references and training shapes (count and content digest where they are arrays) and `BASELINE_KEY_FIELDS`."""
-    import hashlib
-
     def digest(x) -> str:
         if x is None:
             return "none"
@@ -711,8 +638,6 @@ def baseline_key(kind: str, artifact_hash: str, train_alpha: np.ndarray, n: int,
 
 def evaluate(cfg: EvaluateConfig) -> Any:
     """Dispatch on which of run_dir / samples+references / sweep_dir is given."""
-    from spodify.config import validate_config
-
     validate_config(cfg, "evaluate")
     if cfg.sweep_dir:
         return evaluate_sweep(cfg, evaluate_run)

@@ -16,17 +16,25 @@ from that path (or artifact_dir=…) and must have the same hash.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
+from tqdm.auto import tqdm
 
+from spodify.baselines import baseline_alpha
 from spodify.data.meshio import save_mesh
-from spodify.io import atomic_save_npy, atomic_write_json
-from spodify.encoder.artifact import SPLITS, SpectralArtifact
 from spodify.diffusion.generator import Generator, check_artifact_hash, last_checkpoint, sampler_kwargs
+from spodify.encoder.artifact import SPLITS, SpectralArtifact
+from spodify.encoder.decode import decode_features
+from spodify.io import atomic_save_npy, atomic_write_json
+from spodify.pipeline.prepare import prepare_artifact, report_artifact_left_out
+from spodify.validation import validate_config
 
 
 def find_checkpoint(run_dir: Optional[str | Path], ckpt: Optional[str] = "last") -> Path:
@@ -51,16 +59,13 @@ def load_artifact_for(info: dict, artifact_dir: Optional[str | Path] = None, ckp
         cfg = info.get("config") or {}
         if not cfg.get("data") or not cfg.get("encoder"):
             raise FileNotFoundError(f"the run's artifact {path} is gone; pass artifact_dir=<its new location>")
-        from omegaconf import OmegaConf
 
-        from spodify.pipeline.prepare import prepare_artifact
 
         print(f"[generate] artifact {path} is missing: rebuilding it from the run's data and encoder config")
         c = OmegaConf.create(cfg)
         path = Path(prepare_artifact(c.data, c.encoder, c.paths.cache_dir))
     artifact = SpectralArtifact.load(path)
     check_artifact_hash(info, path, artifact.content_hash, ckpt_path)
-    from spodify.pipeline.prepare import report_artifact_left_out
 
     report_artifact_left_out(artifact)  # the shapes this run never saw, and why
     return artifact
@@ -77,7 +82,6 @@ def load_model(
 
 
 def _decode(alpha: np.ndarray, artifact: SpectralArtifact, progress: bool) -> list:
-    from spodify.encoder.decode import decode_features
 
     return decode_features(alpha, artifact, progress=progress)
 
@@ -117,17 +121,20 @@ def generate_samples(
     gallery_max: int = 16,
     decode: bool = True,
     progress: bool = True,
+    category: Any = None,
 ) -> dict[str, Any]:
     """Sample α with the EMA network, decode, write meshes + gallery + generation.json; returns the JSON.
 
+    category (a class-conditional run): a category name or index for every sample, a sequence of
+    labels (one per sample), or None: labels drawn in the training data's proportions (seeded by
+    `seed`); labels.npy and generation.json's `labels` / `categories` record them.
     generation.json's `samples_key` (`samples_key`) names what made the samples, so a reader can
     tell whether they are the ones it would draw (evaluate.py regenerates when it differs)."""
-    from tqdm.auto import tqdm
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     kw = sampler_kwargs(sampler or {})
-    key = samples_key(generator, num_samples, batch_size, seed, kw)
+    labels = sample_labels(generator, num_samples, seed, category)
+    key = samples_key(generator, num_samples, batch_size, seed, kw, labels)
     g = torch.Generator().manual_seed(int(seed))
     latents = torch.randn(num_samples, generator.d, generator=g)  # on the CPU: the same samples on any device
     chunks = []
@@ -136,7 +143,9 @@ def generate_samples(
     starts = range(0, num_samples, batch_size)
     for a in tqdm(starts, desc="sampling", unit="batch", disable=not progress or len(starts) == 1):
         # One batch: show the sampler's per-step bar instead.
-        chunks.append(generator.sample_alpha(latents[a : a + batch_size], progress=progress and len(starts) == 1, **kw))
+        chunk_labels = None if labels is None else labels[a : a + batch_size]
+        chunks.append(generator.sample_alpha(latents[a : a + batch_size], progress=progress and len(starts) == 1,
+                                             class_labels=chunk_labels, **kw))
     sync()
     t_sample = time.perf_counter() - t0
     alpha = np.concatenate(chunks) if chunks else np.zeros((0, generator.d))
@@ -153,16 +162,39 @@ def generate_samples(
         "sampling_seconds": t_sample,
         "sampling_seconds_per_object": t_sample / max(1, num_samples),
     }
-    return write_samples(alpha, artifact, out_dir, result, mesh_format, gallery_max, decode, progress)
+    titles = None
+    if labels is not None:  # a class-conditional run: which category each sample was asked for
+        cats = generator.categories or [str(k) for k in range(generator.num_classes)]
+        result.update(labels=labels.tolist(), categories=cats, guidance_mode=generator.guidance_mode,
+                      category=None if category is None else str(category))
+        atomic_save_npy(out_dir / "labels.npy", labels.numpy())
+        titles = [f"{cats[int(k)]} {i}" for i, k in enumerate(labels.tolist())]
+    return write_samples(alpha, artifact, out_dir, result, mesh_format, gallery_max, decode, progress, titles=titles)
 
 
-def samples_key(generator: Generator, num_samples: int, batch_size: int, seed: int, sampler: Optional[dict] = None) -> str:
+def sample_labels(generator: Generator, n: int, seed: int, category: Any = None) -> Optional[torch.Tensor]:
+    """The class labels of n samples of a conditional run (None for an unconditional one): one category
+    (a name or an index) for all, a sequence of labels, or None: the mixture in the training proportions."""
+    if not generator.num_classes:
+        if category is not None:
+            raise ValueError(f"category={category} needs a class-conditional run (this one was trained without labels)")
+        return None
+    if category is None:
+        return generator.mixture_labels(n, seed)
+    if isinstance(category, (int, str)):
+        return torch.full((int(n),), generator.category_index(category), dtype=torch.long)
+    labels = torch.as_tensor(list(category), dtype=torch.long)
+    if labels.numel() != n:
+        raise ValueError(f"{labels.numel()} labels for {n} samples")
+    return labels
+
+
+def samples_key(generator: Generator, num_samples: int, batch_size: int, seed: int, sampler: Optional[dict] = None,
+                labels: Optional[torch.Tensor] = None) -> str:
     """sha256 (hex, 16 chars) of what makes a set of samples: the generator's weights and α statistics
     (`Generator.weights_digest`), the count, batch size and seed of the latents, every sampler setting
-    (the run's defaults with `sampler` over them) and the guidance weight and σ interval."""
-    import hashlib
-    import json
-
+    (the run's defaults with `sampler` over them) and the guidance weight and σ interval; for a
+    class-conditional run also the labels and the guidance mode (an unconditional run's key is as before)."""
     settings = dict(generator.sampler, **sampler_kwargs(sampler or {}))
     record = {
         "weights": generator.weights_digest(),
@@ -173,6 +205,9 @@ def samples_key(generator: Generator, num_samples: int, batch_size: int, seed: i
         "guidance": float(generator.guidance),
         "guidance_interval": [float(v) for v in generator.guidance_interval],
     }
+    if labels is not None:
+        record["labels"] = hashlib.sha256(np.asarray(labels, dtype=np.int64).tobytes()).hexdigest()[:16]
+        record["guidance_mode"] = generator.guidance_mode
     return hashlib.sha256(json.dumps(record, sort_keys=True, allow_nan=True).encode()).hexdigest()[:16]
 
 
@@ -185,9 +220,11 @@ def write_samples(
     gallery_max: int = 16,
     decode: bool = True,
     progress: bool = True,
+    titles: Optional[Sequence[str]] = None,
 ) -> dict[str, Any]:
     """Sampled α (n, d) → alpha.npy, decoded meshes sample_XXXX.<fmt>, gallery.png and
-    generation.json (`result` plus decoding facts); returns the JSON."""
+    generation.json (`result` plus decoding facts); returns the JSON. titles: the gallery's captions
+    (default "sample i")."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     num_samples = len(alpha)
@@ -203,7 +240,8 @@ def write_samples(
             decoding_seconds_per_object=t_decode / max(1, num_samples),
             num_valid=sum(f is not None for f in files),
             meshes=files,
-            gallery=_gallery([meshes[i] for i in shown], out_dir / "gallery.png", [f"sample {i}" for i in shown], 4)
+            gallery=_gallery([meshes[i] for i in shown], out_dir / "gallery.png",
+                             [titles[i] if titles is not None else f"sample {i}" for i in shown], 4)
             if shown else None,
         )
         result["seconds_per_object"] = result["sampling_seconds_per_object"] + result["decoding_seconds_per_object"]
@@ -218,13 +256,10 @@ def generate_baseline(cfg) -> Path:
     With run_dir: that run's artifact, d and training rows; otherwise the artifact of
     data + encoder (built if needed) at d.
     """
-    from spodify.baselines import baseline_alpha
-
     if cfg.run_dir:
         generator, artifact = load_model(find_checkpoint(cfg.run_dir, cfg.get("ckpt", "last")), "cpu", cfg.get("artifact_dir"))
         d, projected = generator.d, generator.trains_on_projected
     else:
-        from spodify.pipeline.prepare import prepare_artifact
 
         art_dir = cfg.get("artifact_dir") or prepare_artifact(cfg.data, cfg.encoder, cfg.paths.cache_dir, progress=cfg.get("progress", True))
         artifact, d, projected = SpectralArtifact.load(art_dir), int(cfg.d), False
@@ -313,8 +348,6 @@ def interpolate(
 
 def run_generate(cfg) -> Path:
     """generate.py: dispatch on cfg.mode; returns the output directory."""
-    from spodify.config import validate_config
-
     validate_config(cfg, "generate")
     mode = cfg.mode
     if cfg.get("baseline"):
@@ -329,13 +362,15 @@ def run_generate(cfg) -> Path:
         raise ValueError(f"mode must be sample, interpolate or reconstruct, got {mode!r}")
     ckpt = find_checkpoint(cfg.run_dir, cfg.get("ckpt", "last"))
     generator, artifact = load_model(ckpt, cfg.device, cfg.get("artifact_dir"))
-    generator.set_guidance(cfg.get("guidance"), cfg.get("guidance_interval"))
+    generator.set_guidance(cfg.get("guidance"), cfg.get("guidance_interval"), cfg.get("guidance_mode"))
     run_dir = Path(cfg.run_dir) if cfg.run_dir else ckpt.parent.parent
     sampler = dict(cfg.sampler)
     if mode == "sample":
-        out_dir = Path(cfg.out_dir) if cfg.out_dir else run_dir / "samples"
+        category = cfg.get("category")
+        # one folder per category asked for: samples/ stays the mixture evaluate.py draws
+        out_dir = Path(cfg.out_dir) if cfg.out_dir else run_dir / ("samples" if category is None else f"samples_{category}")
         res = generate_samples(generator, artifact, out_dir, cfg.num_samples, cfg.batch_size, cfg.seed, sampler,
-                               cfg.mesh_format, cfg.gallery_max, progress=cfg.get("progress", True))
+                               cfg.mesh_format, cfg.gallery_max, progress=cfg.get("progress", True), category=category)
         print(f"[generate] {res.get('num_valid', '?')}/{res['num_samples']} meshes in {out_dir}")
         print(f"[generate] seconds per object: sampling {res['sampling_seconds_per_object']:.4f} s "
               f"({sampler.get('num_steps')} steps, batch {cfg.batch_size}, {res['device']}), "
@@ -356,6 +391,7 @@ __all__ = [
     "generate_samples",
     "generate_baseline",
     "write_samples",
+    "sample_labels",
     "interpolate",
     "resolve_shape",
     "slerp",

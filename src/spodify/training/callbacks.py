@@ -26,6 +26,10 @@ import lightning.pytorch as pl
 import numpy as np
 import torch
 
+from spodify.encoder import decode
+from spodify.metrics.chamfer import pairwise_chamfer
+from spodify.metrics.pointclouds import meshes_to_pointclouds
+
 
 class PreviewCallback(pl.Callback):
     def __init__(
@@ -67,9 +71,7 @@ class PreviewCallback(pl.Callback):
         metrics: dict[str, float] = {}
         dm = trainer.datamodule
         try:
-            from spodify.encoder.decode import decode_features
-
-            meshes = decode_features(alpha, dm.artifact, progress=False)
+            meshes = decode.decode_features(alpha, dm.artifact, progress=False)
         except Exception as e:  # noqa: BLE001 — the decoder is optional during training
             self._warn("decoding", e)
             return {}
@@ -112,14 +114,11 @@ class PreviewCallback(pl.Callback):
         """Point clouds of (up to num_references) validation shapes decoded from their α, cached
         (the fit shapes when the artifact has no validation split)."""
         if self._refs is None:
-            from spodify.encoder.decode import decode_features
-            from spodify.metrics.pointclouds import meshes_to_pointclouds
-
             art = dm.artifact
             ho = art.rows("validation", dm.d)[0][: self.num_references]
             if ho.shape[0] == 0:
                 ho = art.features[: self.num_references, : dm.d]
-            refs = [m for m in decode_features(ho, art, progress=False) if m is not None and len(m.faces) > 0]
+            refs = [m for m in decode.decode_features(ho, art, progress=False) if m is not None and len(m.faces) > 0]
             if not refs:
                 return None
             self._refs = meshes_to_pointclouds(refs, self.num_points, seed=1, normalization=None, progress=False)
@@ -129,9 +128,6 @@ class PreviewCallback(pl.Callback):
         if not valid:
             return None
         try:
-            from spodify.metrics.chamfer import pairwise_chamfer
-            from spodify.metrics.pointclouds import meshes_to_pointclouds
-
             refs = self._references(dm)
             if refs is None:
                 return None

@@ -22,8 +22,8 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, TensorDataset
 
-from spodify.config import TRAIN_ROWS
-from spodify.diffusion.normalize import NORMALIZATIONS, AlphaNormalizer
+from spodify.config import ALPHA_NORMALIZATIONS, TRAIN_ROWS
+from spodify.diffusion.normalize import AlphaNormalizer
 from spodify.encoder.artifact import SpectralArtifact
 
 
@@ -44,9 +44,12 @@ class DeviceBatches:
 
     def __init__(
         self, data: Tensor, batch_size: int, shuffle: bool = True, drop_last: bool = True, seed: int = 0, min_batches: int = 1,
-        rank: int = 0, world_size: int = 1,
+        rank: int = 0, world_size: int = 1, labels: Optional[Tensor] = None,
     ) -> None:
         self.data, self.batch_size, self.shuffle, self.seed = data, int(batch_size), shuffle, int(seed)
+        if labels is not None and labels.shape[0] != data.shape[0]:
+            raise ValueError(f"{labels.shape[0]} labels for {data.shape[0]} rows")
+        self.labels = labels  # with labels, each batch is (rows, their labels): the same indices, no extra randomness
         self.rank, self.world_size = int(rank), max(1, int(world_size))
         if not 0 <= self.rank < self.world_size:
             raise ValueError(f"rank {rank} outside 0..{self.world_size - 1}")
@@ -106,7 +109,11 @@ class DeviceBatches:
             if order is None or k == 0:
                 order = self._order(epoch, p)
             self._position = (epoch, j + 1)
-            yield self.data.index_select(0, order[k * self.batch_size : (k + 1) * self.batch_size])
+            idx = order[k * self.batch_size : (k + 1) * self.batch_size]
+            if self.labels is None:
+                yield self.data.index_select(0, idx)
+            else:
+                yield self.data.index_select(0, idx), self.labels.index_select(0, idx)
 
 
 class SpectralDataModule(pl.LightningDataModule):
@@ -118,7 +125,9 @@ class SpectralDataModule(pl.LightningDataModule):
     was not fitted on (data.select=random|cluster) projected onto it, α = C V_d. Validation
     rows are the held-out shapes only.
     After `setup()`: `artifact`, `normalizer` (α_min, α_max), `sigma_data` (std of all
-    entries of the training α̂), `train_alpha` (n, d) and `val_alpha` (n_ho, d) float32.
+    entries of the training α̂), `train_alpha` (n, d) and `val_alpha` (n_ho, d) float32, and their
+    category labels `train_labels`, `val_labels` (int64, indices into `categories`; all 0 for an
+    artifact with one category). Every batch is (α̂ (B, d), labels (B,)).
     """
 
     def __init__(
@@ -148,8 +157,8 @@ class SpectralDataModule(pl.LightningDataModule):
         if train_rows not in TRAIN_ROWS:
             raise ValueError(f"train_rows must be one of {TRAIN_ROWS}, got {train_rows!r}")
         self.train_rows = train_rows
-        if alpha_normalization not in NORMALIZATIONS:
-            raise ValueError(f"alpha_normalization must be one of {NORMALIZATIONS}, got {alpha_normalization!r}")
+        if alpha_normalization not in ALPHA_NORMALIZATIONS:
+            raise ValueError(f"alpha_normalization must be one of {ALPHA_NORMALIZATIONS}, got {alpha_normalization!r}")
         self.alpha_normalization = alpha_normalization
         self.artifact: Optional[SpectralArtifact] = None
 
@@ -178,6 +187,8 @@ class SpectralDataModule(pl.LightningDataModule):
                 f"({len(self.artifact.ids)} shapes fitted): choose d <= {self.artifact.rank} or fit more shapes"
             )
         alpha, _ = self.artifact.training_rows(self.d, include_projected=self.train_rows == "all")
+        train_labels = torch.as_tensor(self.artifact.training_labels(include_projected=self.train_rows == "all"), dtype=torch.int64)
+        val_labels = torch.as_tensor(self.artifact.labels("validation"), dtype=torch.int64)
         self.normalizer = AlphaNormalizer.fit(alpha, kind=self.alpha_normalization)
         train = torch.as_tensor(self.normalizer.normalize(alpha), dtype=torch.float32)
         validation, _ = self.artifact.rows("validation", self.d)  # in neither the basis nor training
@@ -186,6 +197,20 @@ class SpectralDataModule(pl.LightningDataModule):
         device = self._device()
         self.train_alpha = train.to(device) if self.on_device else train
         self.val_alpha = val.to(device) if self.on_device else val
+        self.train_labels = train_labels.to(device) if self.on_device else train_labels
+        self.val_labels = val_labels.to(device) if self.on_device else val_labels
+
+    @property
+    def categories(self) -> list[str]:
+        """The artifact's category names, in label order (one implicit category for a single-family artifact)."""
+        assert self.artifact is not None, "call setup() first"
+        return self.artifact.categories
+
+    def label_info(self) -> dict:
+        """What a checkpoint keeps about the labels: the category names and each one's number of
+        training rows (the proportions `category=null` samples the mixture in)."""
+        counts = torch.bincount(self.train_labels.cpu(), minlength=len(self.categories)).tolist()
+        return {"categories": list(self.categories), "category_counts": [int(c) for c in counts]}
 
     def _device(self) -> torch.device:
         trainer = getattr(self, "trainer", None)
@@ -206,11 +231,11 @@ class SpectralDataModule(pl.LightningDataModule):
         if self.on_device:
             rank, world = self._ranks()
             return DeviceBatches(self.train_alpha, self.batch_size, shuffle=True, seed=self.seed, min_batches=1000,
-                                 rank=rank, world_size=world)
+                                 rank=rank, world_size=world, labels=self.train_labels)
         drop = self.train_alpha.shape[0] >= self.batch_size
         g = torch.Generator().manual_seed(self._rank_seed())
         return DataLoader(
-            TensorDataset(self.train_alpha),
+            TensorDataset(self.train_alpha, self.train_labels),
             batch_size=self.batch_size,
             shuffle=True,
             drop_last=drop,
@@ -223,8 +248,8 @@ class SpectralDataModule(pl.LightningDataModule):
         if self.val_alpha.shape[0] == 0:
             return []
         if self.on_device:
-            return DeviceBatches(self.val_alpha, self.val_batch_size, shuffle=False, drop_last=False)
-        return DataLoader(TensorDataset(self.val_alpha), batch_size=self.val_batch_size, shuffle=False)
+            return DeviceBatches(self.val_alpha, self.val_batch_size, shuffle=False, drop_last=False, labels=self.val_labels)
+        return DataLoader(TensorDataset(self.val_alpha, self.val_labels), batch_size=self.val_batch_size, shuffle=False)
 
     # --------------------------------------------------------------------- facts for the module
 

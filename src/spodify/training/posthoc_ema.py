@@ -4,7 +4,7 @@ EDM2 (Karras et al. 2024, "Analyzing and improving the training dynamics of diff
 chooses the EMA length after training from stored snapshots. This is the simple form of it:
 snapshots at optimiser steps s_1 < … < s_n (`keep_checkpoints=true`), each standing for the
 iterates of its interval (s_{i−1}, s_i] (s_0 = 0); the power profile τ^γ (`ema.gamma`,
-`spodify.training.module.ema_beta`) gives interval i the weight
+`spodify.training.ema`) gives interval i the weight
 
     w_i = (s_i^(γ+1) − s_{i−1}^(γ+1)) / s_n^(γ+1),
 
@@ -29,21 +29,11 @@ import torch
 
 from spodify.diffusion.generator import CHECKPOINT_KEY, last_checkpoint, load_checkpoint
 from spodify.io import atomic_path, atomic_write_json
+from spodify.training.ema import snapshot_weights
 
 EMA_PREFIXES = ("net_ema.", "guide_ema.")
 
 __all__ = ["EMA_PREFIXES", "snapshot_paths", "snapshot_weights", "average_snapshots", "write_averaged_run"]
-
-
-def snapshot_weights(steps: Sequence[int], gamma: float) -> np.ndarray:
-    """(n,) weights of snapshots at increasing optimiser steps under the power profile τ^γ; they sum to 1."""
-    s = np.asarray(steps, dtype=np.float64)
-    if s.ndim != 1 or s.size == 0 or np.any(s <= 0) or np.any(np.diff(s) <= 0):
-        raise ValueError(f"snapshot steps must be positive and increasing, got {list(steps)}")
-    if gamma < 0:
-        raise ValueError(f"gamma must be >= 0, got {gamma}")
-    edges = np.concatenate([[0.0], s]) / s[-1]
-    return np.diff(edges ** (gamma + 1.0))
 
 
 def snapshot_paths(run_dir: str | Path) -> list[Path]:

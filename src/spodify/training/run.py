@@ -31,6 +31,7 @@ from typing import Any, Optional
 
 import lightning.pytorch as pl
 import torch
+from hydra.core.hydra_config import HydraConfig
 from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint, TQDMProgressBar
 from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
@@ -40,8 +41,11 @@ from spodify.diffusion.denoiser import count_parameters
 from spodify.diffusion.generator import last_checkpoint
 from spodify.io import atomic_write_json
 from spodify.training.callbacks import PreviewCallback
+from spodify.training.conditioning import with_class_labels
 from spodify.training.datamodule import SpectralDataModule
 from spodify.training.module import SpoDifyModule, instantiate_parts
+from spodify.validation import validate_config
+
 
 def _hydra_logging() -> None:
     """Under Hydra, let Lightning's messages reach Hydra's handlers only (console + <run>/train.log), once."""
@@ -52,14 +56,9 @@ def _hydra_logging() -> None:
 
 def run_dir_of(cfg: DictConfig) -> Path:
     """Hydra's output directory when running under Hydra, else cfg.run_dir or outputs/train/manual."""
-    try:
-        from hydra.core.hydra_config import HydraConfig
-
-        if HydraConfig.initialized():
-            _hydra_logging()
-            return Path(HydraConfig.get().runtime.output_dir)
-    except ImportError:  # pragma: no cover
-        pass
+    if HydraConfig.initialized():
+        _hydra_logging()
+        return Path(HydraConfig.get().runtime.output_dir)
     return Path(cfg.get("run_dir") or "outputs/train/manual")
 
 
@@ -99,9 +98,9 @@ def peak_memory_mb(device: torch.device) -> dict[str, float]:
 
 def build(cfg: DictConfig, run_dir: Path, logger: bool = True):
     """The DataModule, LightningModule (its parts built by `_target_`) and Trainer of a training config."""
+    cfg = with_class_labels(cfg)  # model.num_classes from the data's categories when conditional (issue 28)
     dm = datamodule_of(cfg)
-    net, optimizer = instantiate_parts(cfg)  # model._target_ (with d), optim._target_ as a partial
-    module = SpoDifyModule(cfg, net, optimizer)
+    module = SpoDifyModule(cfg, *instantiate_parts(cfg))  # model, optim, scheduler, guide.model by _target_
     if cfg.get("compile"):
         module.net.model.compile()  # in place: state-dict keys (and checkpoints) stay the same
     kwargs = {"log_every_n_steps": cfg.monitor.log_every_n_steps, **as_dict(cfg.trainer)}  # conf/trainer/, TrainerConfig
@@ -150,8 +149,6 @@ def callbacks_of(cfg: DictConfig, run_dir: Path, trainer_kwargs: dict[str, Any],
 
 def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict[str, Any]:
     """Fit one configuration; returns (and writes) run.json's contents."""
-    from spodify.config import validate_config
-
     validate_config(cfg, "train")  # before the run directory, the artifact or the model exist
     run_dir = Path(run_dir) if run_dir is not None else run_dir_of(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)

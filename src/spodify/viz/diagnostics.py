@@ -1,10 +1,11 @@
 """Diagnostics written with every artifact (the paper's truncation figure, Table 2's L2 column).
 
-  spectrum.csv              i, σ_i, σ_i², cumulative energy fraction
-  reconstruction_error.csv  d, relative L2 error of the fit rows (Eckart–Young, exact),
-                            max |X − X_d| over up to 64 fit rows, relative L2 error of the
-                            projected (held-out) rows
-  spectrum.png              both, plotted against d
+spectrum.csv              i, σ_i, σ_i², cumulative energy fraction
+reconstruction_error.csv  d, relative L2 error of the fit rows (Eckart–Young, exact),
+                          max |X − X_d| over up to 64 fit rows, relative L2 error of the
+                          projected (held-out) rows (their ‖C‖² from the store: the full rows, or
+                          with store_projected=alpha the α records)
+spectrum.png              both, plotted against d
 """
 
 from __future__ import annotations
@@ -13,11 +14,11 @@ import csv
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
-from spodify.io import atomic_path
 from spodify.encoder.artifact import SpectralArtifact
 from spodify.encoder.basis import truncation_errors
+from spodify.encoder.store import CoefficientStore
+from spodify.io import atomic_path
 from spodify.viz.figures import new_figure, save_png
 
 
@@ -41,6 +42,15 @@ def linf_errors(alpha: np.ndarray, basis: np.ndarray, read_rows, ds: list[int], 
             prev = d
             out[j] = max(out[j], float(np.abs(res).max()))
     return out
+
+
+def outside_squared_norms(artifact: SpectralArtifact, splits: list[str]) -> np.ndarray:
+    """‖C‖² of every row of `splits` (rows outside the basis), in row order: from the store's full rows, or with
+    store_projected=alpha (no full row kept) from the α records, where the encoder wrote it from the full row."""
+    store = CoefficientStore(artifact.meta["store"], artifact.meta["row_settings"])
+    if artifact.meta.get("store_projected") == "alpha":
+        return np.array([float(store.alpha_info(k)["sq_norm"]) for s in splits for k in artifact.meta["alpha_keys"][s]])
+    return store.matrix([k for s in splits for k in artifact.meta["row_keys"][s]]).squared_norms()
 
 
 def write_diagnostics(artifact: SpectralArtifact, X, progress: bool = True, linf_rows: int = 64) -> Path:
@@ -68,11 +78,7 @@ def write_diagnostics(artifact: SpectralArtifact, X, progress: bool = True, linf
     ho = np.concatenate([artifact.rows(s)[0] for s in outside]) if outside else np.zeros((0, r))
     ho_norms = None
     if len(ho):
-        from spodify.encoder.store import CoefficientStore
-
-        store = CoefficientStore(artifact.meta["store"], artifact.meta["row_settings"])
-        H = store.matrix([k for s in outside for k in artifact.meta["row_keys"][s]])
-        ho_norms = H.squared_norms()
+        ho_norms = outside_squared_norms(artifact, outside)
     with atomic_path(root / "reconstruction_error.csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["d", "rel_l2_fit", "linf_fit", "rel_l2_heldout"])
