@@ -17,11 +17,11 @@ import argparse
 import numpy as np
 import torch
 
-from spodify.config import DataConfig, EncoderConfig
+from spodify.config import ALPHA_NORMALIZATIONS, DataConfig, EncoderConfig
+from spodify.diffusion.normalize import AlphaNormalizer
 from spodify.diffusion.sampling import sample
-from spodify.diffusion.normalize import NORMALIZATIONS, AlphaNormalizer
-from spodify.pipeline.prepare import prepare_artifact
 from spodify.encoder.artifact import SpectralArtifact
+from spodify.pipeline.prepare import prepare_artifact
 
 
 class IdealDenoiser(torch.nn.Module):
@@ -43,7 +43,7 @@ def main() -> None:
     ap.add_argument("--basis-shapes", type=int, default=0, help="fit the basis on this many (random), project the rest")
     ap.add_argument("--projected", action="store_true", help="the projected unselected rows are training rows too")
     ap.add_argument("--d", type=int, default=512)
-    ap.add_argument("--norm", default="minmax", choices=NORMALIZATIONS)
+    ap.add_argument("--norm", default="minmax", choices=ALPHA_NORMALIZATIONS)
     ap.add_argument("--max-rows", type=int, default=3000, help="rows (a random subset) whose nearest neighbour among all rows is measured")
     ap.add_argument("--samples", type=int, default=20)
     ap.add_argument("--cache", default=".cache")

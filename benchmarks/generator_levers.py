@@ -26,17 +26,17 @@ import numpy as np
 import torch
 
 from spodify.baselines import BASELINES, baseline_alpha
-from spodify.config import DataConfig, EncoderConfig
-from spodify.encoder.decode import decode_features
+from spodify.config import ALPHA_NORMALIZATIONS, DataConfig, EncoderConfig
 from spodify.diffusion.denoiser import MLPDenoiser
-from spodify.diffusion.normalize import NORMALIZATIONS, AlphaNormalizer
 from spodify.diffusion.edm import EDMPrecond
-from spodify.diffusion.sampling import sample
 from spodify.diffusion.loss import SpoDifyLoss
-from spodify.pipeline.prepare import prepare_artifact
-from spodify.pipeline.evaluate import pointclouds
-from spodify.metrics import generation_metrics, mesh_quality, novelty
+from spodify.diffusion.normalize import AlphaNormalizer
+from spodify.diffusion.sampling import sample
 from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.decode import decode_features
+from spodify.metrics import generation_metrics, mesh_quality, novelty
+from spodify.pipeline.evaluate import pointclouds
+from spodify.pipeline.prepare import prepare_artifact
 
 
 def artifact_for(args) -> SpectralArtifact:
@@ -110,7 +110,7 @@ def main() -> None:
     ap.add_argument("--resolution", type=int, default=64)
     ap.add_argument("--k", type=float, default=1.0)
     ap.add_argument("--d", type=int, default=512)
-    ap.add_argument("--norm", default="minmax", choices=NORMALIZATIONS)
+    ap.add_argument("--norm", default="minmax", choices=ALPHA_NORMALIZATIONS)
     ap.add_argument("--lam", type=float, default=0.0, help="0: uniform per-dim weights; 1: basis-energy weights")
     ap.add_argument("--sigma-data", type=float, default=0.0)
     ap.add_argument("--P-mean", type=float, default=-1.2)

@@ -61,7 +61,14 @@ import numpy as np
 import torch
 import trimesh
 
-from spodify.metrics import cloud_index, generation_metrics, meshes_to_pointclouds, novelty, pairwise_chamfer, pairwise_emd
+from spodify.metrics import (
+    cloud_index,
+    generation_metrics,
+    meshes_to_pointclouds,
+    novelty,
+    pairwise_chamfer,
+    pairwise_emd,
+)
 from spodify.metrics.chamfer import default_threads
 
 

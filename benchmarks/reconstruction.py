@@ -19,9 +19,9 @@ import numpy as np
 
 from spodify.config import DataConfig, EncoderConfig
 from spodify.data.sources import list_sources
+from spodify.encoder.artifact import SpectralArtifact
 from spodify.pipeline.prepare import prepare_artifact
 from spodify.pipeline.reconstruct import reconstruct_sources
-from spodify.encoder.artifact import SpectralArtifact
 from spodify.testing import cgal_cache_dir, cgal_tarball
 
 CGAL_CACHE = cgal_cache_dir(Path(__file__).resolve().parents[1])
@@ -57,7 +57,7 @@ def main() -> None:
         for name in args.meshes:
             os.symlink(src / f"{name}.off", folder / f"{name}.off")
         data = DataConfig(name="cgal", source="folder", root=str(folder), validation_fraction=0.0, test_fraction=0.0)
-        print(f"| limiter | mesh | Chamfer (unit box) | IoU |\n|---|---|---|---|")
+        print("| limiter | mesh | Chamfer (unit box) | IoU |\n|---|---|---|---|")
         for lim in args.limiters:
             t0 = time.perf_counter()
             enc = EncoderConfig(resolution=args.resolution, workers=2, limiter=lim)

@@ -34,9 +34,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 def _warm() -> int:
     """Run on every worker: import the encoder and encode one small mesh."""
+    from spodify.config import EncoderConfig
     from spodify.data.sources import procedural_sources
     from spodify.encoder.encode import encode_mesh, encoder_settings
-    from spodify.config import EncoderConfig
 
     encode_mesh(procedural_sources("chairs", 1, 99)[0].load(), encoder_settings(EncoderConfig(resolution=16)))
     return os.getpid()
@@ -63,10 +63,10 @@ def run(meshes: int, resolution: int, workers: list[int], local: bool, seed: int
 
     from spodify.config import EncoderConfig
     from spodify.data.sources import procedural_sources
-    from spodify.pipeline.dask_backend import fit_spectral_basis_dask
-    from spodify.encoder.encode import store_for
-    from spodify.pipeline.prepare import encode_sources
     from spodify.encoder.basis import fit_spectral_basis
+    from spodify.encoder.encode import store_for
+    from spodify.pipeline.dask_backend import fit_spectral_basis_dask
+    from spodify.pipeline.prepare import encode_sources
 
     sources = procedural_sources("chairs", meshes, seed)
     enc = EncoderConfig(resolution=resolution)

@@ -218,9 +218,9 @@ def check_artifact(data, enc, cache, C, sq, D, n) -> None:
     the direct computation on the same shapes (data seed 0 = selection seed 0)."""
     from dataclasses import replace
 
+    from spodify.encoder.artifact import SpectralArtifact
     from spodify.pipeline.prepare import prepare_artifact
     from spodify.selection import cluster_selection
-    from spodify.encoder.artifact import SpectralArtifact
 
     art = prepare_artifact(replace(data, select="cluster", select_n=n), enc, cache, progress=False)
     a = SpectralArtifact.load(art)

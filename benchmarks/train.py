@@ -259,7 +259,7 @@ def main() -> None:
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     th = args.threads
-    print(f"# SpoDify training benchmark\n")
+    print("# SpoDify training benchmark\n")
     print(f"torch {torch.__version__}, {os.cpu_count()} CPUs, torch threads {th}, "
           f"CUDA {'yes: ' + torch.cuda.get_device_name(0) if torch.cuda.is_available() else 'no'}; "
           f"load average at start {load_now()}; batch 32 (except the batch section), d = 512, λ = 0.3, default model (conf/model/mlp.yaml)\n")

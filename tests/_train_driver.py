@@ -16,7 +16,7 @@ from pathlib import Path
 import lightning.pytorch as pl
 from hydra import compose, initialize_config_dir
 
-from spodify.config import register_configs
+from spodify.entry import register_configs
 from spodify.training import run
 
 

@@ -25,6 +25,8 @@ ALLOWED: dict[str, set[str]] = {
     "io": set(),
     "timing": set(),
     "config": {"io"},
+    "validation": {"io", "config"},
+    "entry": {"io", "config"},
     "device": set(),
     "data": _BASE,
     "encoder": _BASE | {"data"},
@@ -34,15 +36,15 @@ ALLOWED: dict[str, set[str]] = {
     "diffusion": _TORCH,
     "baselines": _BASE,
     "viz": _TORCH | {"data", "encoder", "metrics", "selection"},
-    "pipeline": _TORCH | {"data", "encoder", "metrics", "selection", "diffusion", "baselines", "viz"},
-    "training": _TORCH | {"data", "encoder", "metrics", "selection", "diffusion", "baselines", "viz", "pipeline"},
+    "pipeline": _TORCH | {"validation", "data", "encoder", "metrics", "selection", "diffusion", "baselines", "viz"},
+    "training": _TORCH | {"validation", "data", "encoder", "metrics", "selection", "diffusion", "baselines", "viz", "pipeline"},
     "__init__": set(),
 }
 
 # Third-party frameworks and the layers that may import them.
 FRAMEWORKS: dict[str, set[str]] = {
     "lightning": {"training"},
-    "hydra": {"config", "pipeline", "training"},
+    "hydra": {"entry", "training"},  # entry registers the schemas; training builds by _target_
     "omegaconf": {"config", "pipeline", "training"},
     "matplotlib": {"viz"},
     "pyvista": {"viz"},
@@ -53,7 +55,7 @@ FRAMEWORKS: dict[str, set[str]] = {
 # Named exceptions, each with its reason.
 EXCEPTIONS: dict[tuple[str, str], str] = {
     ("spodify.encoder.decode", "torch"): "the batched inverse DWT and α V_dᵀ run in torch, on a GPU when there is one",
-    ("spodify.encoder.wavelet", "torch"): "idwt_lowpass_torch, the decoder's inverse (imported inside that function)",
+    ("spodify.encoder.wavelet", "torch"): "LowpassIDWT (the decoder's inverse) and idwt_lowpass_torch, imported inside their methods",
 }
 
 
@@ -134,6 +136,26 @@ def test_the_checker_catches_a_break(module, text):
     assert _violations(module, _imports(text, module))
 
 
+def test_the_schemas_and_diffusion_load_no_hydra():
+    """`spodify.config` (every schema) and `spodify.diffusion` (inference) import without Hydra: only
+    `spodify.entry` (registration) and `training` (instantiate) load it."""
+    code = (
+        "import sys\n"
+        "import spodify.config, spodify.validation, spodify.diffusion.generator, spodify.diffusion.sampling, spodify.diffusion.loss\n"
+        "import spodify.diffusion.denoiser, spodify.diffusion.normalize, spodify.diffusion.targets, spodify.metrics\n"
+        "assert 'hydra' not in sys.modules, 'hydra imported by the schemas or diffusion'\n"
+        "import spodify.entry\n"
+        "assert 'hydra' in sys.modules\n"
+    )
+    _run_fresh(code)
+
+
+def _run_fresh(code: str) -> None:
+    """Run `code` in a fresh interpreter (nothing imported yet); its assertions fail the test."""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+
+
 def test_encoder_needs_no_torch_and_inference_no_lightning():
     """Importing the encoder (but decode) loads no torch; loading a generator and generate.py's body loads no Lightning."""
     code = (
@@ -143,8 +165,7 @@ def test_encoder_needs_no_torch_and_inference_no_lightning():
         "import spodify.diffusion.generator, spodify.pipeline.generate\n"
         "assert not any(m.split('.')[0] in ('lightning', 'pytorch_lightning') for m in sys.modules), 'Lightning imported for inference'\n"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr[-2000:]
+    _run_fresh(code)
 
 
 @pytest.mark.parametrize("path", ["benchmarks"])

@@ -192,7 +192,7 @@ def test_resume_restores_the_guide_exactly(art, tmp_path):
 
 
 def test_the_guide_config_is_checked_at_start_up(art, tmp_path):
-    from spodify.config import ConfigError, validate_config
+    from spodify.validation import ConfigError, validate_config
 
     with pytest.raises(ConfigError, match="guide.weight"):
         validate_config(tiny_cfg(art.root, **{"guide.weight": -1.0}), "train")

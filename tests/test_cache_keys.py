@@ -113,7 +113,8 @@ def test_cluster_selection_reads_the_three_settings(monkeypatch, tmp_path):
 
 
 def test_every_evaluate_field_is_in_the_baseline_key_or_declared_irrelevant():
-    from spodify.pipeline.evaluate import BASELINE_KEY_FIELDS, BASELINE_KEY_IGNORES, EvaluateConfig, baseline_key
+    from spodify.config import EvaluateConfig
+    from spodify.pipeline.evaluate import BASELINE_KEY_FIELDS, BASELINE_KEY_IGNORES, baseline_key
 
     names = [f.name for f in dataclasses.fields(EvaluateConfig)]
     assert set(BASELINE_KEY_FIELDS).isdisjoint(BASELINE_KEY_IGNORES)

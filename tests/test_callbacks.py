@@ -11,8 +11,8 @@ from scipy.spatial import cKDTree
 
 from spodify.encoder.decode import decode_features
 from spodify.metrics.pointclouds import meshes_to_pointclouds
-from spodify.training.callbacks import PreviewCallback
 from spodify.testing import make_synthetic_artifact
+from spodify.training.callbacks import PreviewCallback
 
 D = 8
 

@@ -10,7 +10,7 @@ import torch
 import spodify.metrics.nn_kernels as nn_kernels
 from spodify.data.procedural import generate_shape
 from spodify.metrics import generation_metrics, novelty, pairwise_chamfer, sample_surface
-from spodify.metrics.chamfer import chamfer_lower_bound, cloud_grid, cloud_index, nearest_chamfer
+from spodify.metrics.chamfer import chamfer_lower_bound, cloud_grid, nearest_chamfer
 
 torch.set_num_threads(1)
 

@@ -10,8 +10,7 @@ from scipy.spatial.distance import cdist
 
 import spodify.metrics.nn_kernels as nn_kernels
 from spodify.metrics import cloud_index, generation_metrics, novelty, pairwise_chamfer, sample_surface
-from spodify.metrics.chamfer import nearest_chamfer
-from spodify.metrics.chamfer import _tile_size, _tiles
+from spodify.metrics.chamfer import _tile_size, _tiles, nearest_chamfer
 from spodify.metrics.nn_kernels import leaf_starts
 
 torch.set_num_threads(1)

@@ -144,7 +144,8 @@ def test_check_config_targets_names_the_key(cfg, key):
 def test_the_shipped_configs_name_only_allowed_targets():
     from hydra import compose, initialize_config_dir
 
-    from spodify.config import TrainConfig, as_dict, register_configs
+    from spodify.config import TrainConfig, as_dict
+    from spodify.entry import register_configs
 
     register_configs()
     check_config_targets(as_dict(TrainConfig()), "TrainConfig")

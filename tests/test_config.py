@@ -9,20 +9,19 @@ from pathlib import Path
 import pytest
 import trimesh
 from hydra import compose, initialize_config_dir
-from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
-from spodify.config import ConfigError, TrainerConfig, check_group_overrides, register_configs, validate_config
+from spodify.config import EvaluateConfig, TrainerConfig, check_group_overrides
 from spodify.data.sources import list_sources
+from spodify.entry import register_configs
 from spodify.pipeline.prepare import fit_rank_bound
-from spodify.pipeline.evaluate import EvaluateConfig
+from spodify.validation import ConfigError, validate_config
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 
 
 def _compose(name: str, *overrides: str):
     register_configs()
-    ConfigStore.instance().store(name="evaluate_schema", node=EvaluateConfig)
     with initialize_config_dir(config_dir=str(CONF), version_base=None):
         return compose(name, overrides=list(overrides))
 
@@ -161,9 +160,9 @@ BAD_TRAIN = [
     (["data=folder", "data.root=/nowhere", "d=1200"], "d=1200 exceeds encoder.max_rank=1000"),
     (["data.num_shapes=3", "data.validation_fraction=0.5", "data.test_fraction=0.4", "d=1"],
      "data.validation_fraction=0.5 and data.test_fraction=0.4 hold out 3: all 3 shapes"),
-    (["optim.decay_steps=100", "trainer.max_steps=-1"], "optim.decay_steps=100 needs trainer.max_steps > 0"),
-    (["optim.warmup_steps=30", "optim.decay_steps=80", "trainer.max_steps=100"],
-     "optim.warmup_steps=30 + optim.decay_steps=80 exceed trainer.max_steps=100"),
+    (["scheduler.decay_steps=100", "trainer.max_steps=-1"], "scheduler.decay_steps=100 needs trainer.max_steps > 0"),
+    (["scheduler.warmup_steps=30", "scheduler.decay_steps=80", "trainer.max_steps=100"],
+     "scheduler.warmup_steps=30 + scheduler.decay_steps=80 exceed trainer.max_steps=100"),
     (["sampler.S_min=2", "sampler.S_max=1"], "sampler.S_min=2.0 must not exceed sampler.S_max=1.0"),
     (["guide.sigma_lo=2", "guide.sigma_hi=1"], "guide.sigma_lo=2.0 must not exceed guide.sigma_hi=1.0"),
     (["data.num_shapes=0"], "data.num_shapes=0 is outside"),

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from spodify.training.datamodule import SpectralDataModule
 from spodify.testing import make_synthetic_artifact
+from spodify.training.datamodule import SpectralDataModule
 
 
 @pytest.fixture(scope="module")

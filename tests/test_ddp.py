@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 import torch
 
-from spodify.training.datamodule import DeviceBatches
 from spodify.testing import make_synthetic_artifact
+from spodify.training.datamodule import DeviceBatches
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS, LOG_EVERY = 400, 25
@@ -103,7 +103,7 @@ def test_ddp_on_two_cpu_processes_matches_one_device(tmp_path):
         assert after[name] < 0.97 * before, (name, before, after)
     assert abs(after["ddp"] / after["one"] - 1) < 0.04, after
     # the record quoted in docs/scaling.md (pytest -s shows it)
-    print(f"\nstep | 1 device × 32 | 2 ranks × 16 (DDP, gloo)\n" + "\n".join(
+    print("\nstep | 1 device × 32 | 2 ranks × 16 (DDP, gloo)\n" + "\n".join(
         f"{s} | {a:.3f} | {b:.3f}" for s, a, b in zip(steps_1, loss_1, loss_2) if s % 100 == 0 or s == LOG_EVERY))
     print(f"val/loss at step {STEPS}: {val_1[-1]:.3f} | {val_2[-1]:.3f}; fixed-noise training loss of the trained net: "
           f"{after['one']:.4f} | {after['ddp']:.4f} (zero output layer: {before:.4f}); "

@@ -8,16 +8,17 @@ import numpy as np
 import pytest
 
 from spodify.config import DataConfig, EncoderConfig
-from spodify.viz.diagnostics import truncation_grid
-from spodify.pipeline.prepare import prepare_artifact
 from spodify.encoder.artifact import SpectralArtifact
 from spodify.encoder.store import CoefficientStore
+from spodify.pipeline.prepare import prepare_artifact
+from spodify.viz.diagnostics import truncation_grid
 
 
 @pytest.fixture(scope="module")
 def art(tmp_path_factory):
     data = DataConfig(num_shapes=16, validation_fraction=0.125, test_fraction=0.125)
-    enc = EncoderConfig(resolution=16, workers=0, pictures=False)
+    # store_projected=full: _matrices reads the held-out rows from the store
+    enc = EncoderConfig(resolution=16, workers=0, pictures=False, store_projected="full")
     return SpectralArtifact.load(prepare_artifact(data, enc, tmp_path_factory.mktemp("diag"), progress=False))
 
 

@@ -9,20 +9,19 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import cloudpickle  # a dependency of distributed
+import distributed  # the dev extra installs it: a missing one is an error, not a skip
 import numpy as np
 import pytest
 
-import cloudpickle  # a dependency of distributed
-import distributed  # the dev extra installs it: a missing one is an error, not a skip
-
 from spodify.config import DataConfig, EncoderConfig  # noqa: E402
 from spodify.data.sources import ShapeSource, procedural_sources  # noqa: E402
-from spodify.pipeline.dask_backend import LazyClient, fit_spectral_basis_dask  # noqa: E402
-from spodify.encoder.encode import encode_mesh, store_for
-from spodify.pipeline.prepare import encode_sources, prepare_artifact  # noqa: E402
 from spodify.encoder.artifact import SpectralArtifact
 from spodify.encoder.basis import fit_spectral_basis  # noqa: E402
+from spodify.encoder.encode import encode_mesh, store_for
 from spodify.encoder.store import CoefficientStore  # noqa: E402
+from spodify.pipeline.dask_backend import LazyClient, fit_spectral_basis_dask  # noqa: E402
+from spodify.pipeline.prepare import encode_sources, prepare_artifact  # noqa: E402
 
 R = 16
 N = 6
@@ -124,20 +123,46 @@ def test_dask_encoding_and_basis_equal_the_local_path(client, reference, tmp_pat
     np.testing.assert_allclose(in_memory.basis, ref_basis.basis, atol=1e-5)
 
 
-def test_prepare_artifact_on_a_scheduler_address(client, reference, tmp_path):
-    """encoder.backend=dask encoder.scheduler=<address> builds the same artifact as backend=local."""
-    data = DataConfig(name="chairs", num_shapes=N, validation_fraction=0.1, test_fraction=0.1)
-    local = SpectralArtifact.load(prepare_artifact(data, EncoderConfig(resolution=R, workers=0, pictures=False),
+@pytest.mark.parametrize("mode", ["full", "alpha"])
+def test_prepare_artifact_on_a_scheduler_address(client, reference, tmp_path, mode):
+    """encoder.backend=dask encoder.scheduler=<address> builds the same artifact as backend=local, in either
+    store_projected mode (alpha: the rows outside the basis are encoded and projected as Dask tasks)."""
+    data = DataConfig(name="chairs", num_shapes=N, validation_fraction=0.1, test_fraction=0.1, select="random", select_n=3)
+    local = SpectralArtifact.load(prepare_artifact(data, EncoderConfig(resolution=R, workers=0, pictures=False, store_projected=mode),
                                                    tmp_path / "a", progress=False))
-    enc = EncoderConfig(resolution=R, backend="dask", scheduler=client.scheduler.address, pictures=False)
+    enc = EncoderConfig(resolution=R, backend="dask", scheduler=client.scheduler.address, pictures=False, store_projected=mode)
     on_dask = SpectralArtifact.load(prepare_artifact(data, enc, tmp_path / "b", progress=False))
     assert on_dask.ids == local.ids and all(on_dask.split_ids(s) == local.split_ids(s) for s in ("projected", "validation", "test"))
+    assert local.num_rows("projected") == 1 and on_dask.meta["store_projected"] == mode
     np.testing.assert_allclose(on_dask.singular_values, local.singular_values, rtol=1e-10)
     np.testing.assert_allclose(on_dask.features, local.features, atol=1e-8 * local.singular_values[0])
-    for s in ("validation", "test"):
+    for s in ("projected", "validation", "test"):
         np.testing.assert_allclose(on_dask.rows(s)[0], local.rows(s)[0], atol=1e-6 * local.singular_values[0])
     np.testing.assert_allclose(on_dask.basis(), local.basis(), atol=1e-5)
     assert on_dask.meta["encoder"]["backend"] == "dask"
+    if mode == "alpha":  # only the 3 fit rows are stored in full
+        assert len(_row_files(CoefficientStore(on_dask.meta["store"], on_dask.meta["row_settings"]))) == 3
+
+
+def test_alpha_on_dask_survives_a_killed_worker(client, reference, tmp_path):
+    """encode_alpha on the cluster: a worker killed in the middle of a chunk is retried by the scheduler; every α
+    lands once and equals the local path's."""
+    from spodify.pipeline.prepare import encode_alpha
+
+    sources, _, _, basis = reference
+    V = tmp_path / "basis.npy"
+    np.save(V, np.asarray(basis.basis, dtype=np.float32))
+    flag = tmp_path / "crashed"
+    store = store_for(EncoderConfig(resolution=R), tmp_path / "dask")
+    report = encode_alpha(_crashing_sources(sources, 2, flag), store, V, client=client, progress=False)
+    assert flag.exists() and not report.failures and report.encoded == N and len(report.keys) == N
+    local_store = store_for(EncoderConfig(resolution=R), tmp_path / "local")
+    local = encode_alpha(sources, local_store, V, workers=0, progress=False)
+    assert list(local.keys.values()) == list(report.keys.values())
+    for akey in report.keys.values():
+        np.testing.assert_allclose(store.load_alpha(akey), local_store.load_alpha(akey), rtol=1e-12, atol=1e-12)
+    assert len(list((store.root / "alpha").glob("*/*.npy"))) == N and not _row_files(store)
+    client.wait_for_workers(2, timeout=60)
 
 
 def test_unknown_backend_fails_fast():

@@ -200,10 +200,9 @@ def test_sampler_defaults_are_the_sampler_config():
     from spodify.diffusion import sampling
 
     cfg = vars(SamplerConfig())
-    heun_names = {"s_churn": "S_churn", "s_tmin": "S_min", "s_tmax": "S_max", "s_noise": "S_noise"}  # k-diffusion's spelling
     for fn in (sampling.sigmas, sampling.sample, sampling.invert, sampling.sample_heun):
         params = inspect.signature(fn).parameters
-        named = {heun_names.get(k, k): p.default for k, p in params.items() if heun_names.get(k, k) in cfg}
+        named = {k: p.default for k, p in params.items() if k in cfg}  # one spelling: SamplerConfig's
         assert named and named == {k: cfg[k] for k in named}, fn.__name__
 
 

@@ -75,7 +75,8 @@ def test_evaluate_config_emd_keys_reach_the_metrics(tmp_path):
 
     import trimesh
 
-    from spodify.pipeline.evaluate import EvaluateConfig, evaluate_sets, pointclouds
+    from spodify.config import EvaluateConfig
+    from spodify.pipeline.evaluate import evaluate_sets, pointclouds
 
     samples = [trimesh.creation.box(extents=(a, 0.6, 0.4)) for a in (0.5, 0.9)]
     refs = [trimesh.creation.icosphere(2, radius=r) for r in (0.3, 0.45)]

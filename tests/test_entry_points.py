@@ -58,7 +58,7 @@ def world(tmp_path_factory):
         solid(i).export(meshes / f"solid_{i:02d}.obj")
     (meshes / "sheet.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n")  # no inside
     (meshes / "garbage.stl").write_bytes(b"\x00\x01 not an stl \xff" * 3)
-    data = [f"data=folder", f"data.root={meshes}", "data.validation_fraction=0.1", "data.test_fraction=0.2", f"paths.cache_dir={base / 'cache'}"]
+    data = ["data=folder", f"data.root={meshes}", "data.validation_fraction=0.1", "data.test_fraction=0.2", f"paths.cache_dir={base / 'cache'}"]
     return {"base": base, "meshes": meshes, "data": data}
 
 
@@ -129,8 +129,9 @@ def test_train_sweep_writes_runs(sweep):
 def _cov_nna_by_hand(run_dir: Path, n_points: int, normalization: str, max_references: int) -> tuple[float, float, float, float]:
     """COV and 1-NNA (overall, references, samples; %) recomputed from the samples evaluate.py wrote and the
     run's test references: the protocol's point clouds, Chamfer by brute force in numpy, plain loops."""
+    from spodify.config import EvaluateConfig
     from spodify.encoder.artifact import SpectralArtifact
-    from spodify.pipeline.evaluate import EvaluateConfig, _source_meshes, pointclouds
+    from spodify.pipeline.evaluate import _source_meshes, pointclouds
 
     info = json.loads((run_dir / "run.json").read_text())
     art = SpectralArtifact.load(info["artifact_dir"])

@@ -12,14 +12,16 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from spodify.config import DataConfig, EncoderConfig, register_configs, training_candidates
+from spodify.config import DataConfig, EncoderConfig
 from spodify.data.sources import list_sources
+from spodify.entry import register_configs
 from spodify.pipeline.prepare import check_d_fits, fit_rank_bound, split_ids
 from spodify.training.datamodule import SpectralDataModule
+from spodify.validation import training_candidates
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 EXPERIMENTS = ["ablation_d", "ablation_loss", "ablation_limiter", "[ablation_d,cpu_schedule]",
-               "[ablation_loss,cpu_schedule]", "[ablation_limiter,cpu_schedule]"]
+               "[ablation_loss,cpu_schedule]", "[ablation_limiter,cpu_schedule]", "multi_category"]
 
 
 def _compose(*overrides: str):
@@ -80,6 +82,14 @@ def test_experiment_composes_and_every_d_fits(experiment):
         check_d_fits(d, cfg.data, cfg.encoder)  # raises if the sweep cannot run to the end
         cfg_d = _compose(f"experiment={experiment}", f"d={d}")  # the structured schema accepts each run's config
         assert cfg_d.d == d
+
+
+def test_multi_category_is_the_measured_recipe():
+    """docs/results.md's issue-28 recipe: the three families, conditional, autoguidance at w = 2."""
+    cfg = _compose("experiment=multi_category")
+    assert cfg.data.source == "multi" and list(cfg.data.families) == ["chairs", "airplanes", "tables"]
+    assert cfg.conditioning.enabled is None and cfg.conditioning.guidance == "auto"  # auto: conditional for data=multi
+    assert (cfg.guide.weight, cfg.batch_size, cfg.trainer.max_steps, cfg.scheduler.decay_steps) == (2.0, 256, 6000, 2000)
 
 
 def test_ablation_d_is_the_paper_sweep():

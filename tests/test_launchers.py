@@ -8,13 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import hydra_plugins.hydra_joblib_launcher  # noqa: F401  (the dev extra installs both launchers)
+import hydra_plugins.hydra_submitit_launcher  # noqa: F401
 import pytest
 from hydra import compose, initialize_config_dir
 
-import hydra_plugins.hydra_joblib_launcher  # noqa: F401  (the dev extra installs both launchers)
-import hydra_plugins.hydra_submitit_launcher  # noqa: F401
-
-from spodify.config import register_configs
+from spodify.entry import register_configs
 from spodify.testing import make_synthetic_artifact
 
 ROOT = Path(__file__).resolve().parents[1]

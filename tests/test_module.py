@@ -56,7 +56,7 @@ def test_power_ema_is_the_iterates_weighted_by_step_to_the_gamma(gamma, k):
     """The recursion θ_ema ← β θ_ema + (1 − β) θ_t with ema_beta's power profile equals the closed
     form Σ_τ (τ^(γ+1) − (τ−k)^(γ+1)) / T^(γ+1) θ_τ over the update steps τ = k, 2k, …, T; at γ = 0,
     k = 1 that is the plain mean of all iterates."""
-    from spodify.training.module import ema_beta
+    from spodify.training.ema import ema_beta
 
     rng = np.random.default_rng(0)
     steps = np.arange(k, 301, k)
@@ -76,12 +76,12 @@ def test_power_ema_is_the_iterates_weighted_by_step_to_the_gamma(gamma, k):
 
 
 def test_exponential_ema_beta_keeps_the_decay_and_warm_up():
-    from spodify.training.module import ema_beta
+    from spodify.training.ema import ema_beta
 
-    assert ema_beta(20_000, 1, decay=0.999, warmup=True) == pytest.approx(0.999)  # (1+t)/(10+t) > 0.999 from t = 8991
-    assert ema_beta(5000, 1, decay=0.999, warmup=True) == pytest.approx(5001 / 5010)
-    assert ema_beta(10, 1, decay=0.999, warmup=True) == pytest.approx(11 / 20)
-    assert ema_beta(10, 2, decay=0.9, warmup=False) == pytest.approx(0.81)
+    assert ema_beta(20_000, 1, decay=0.999, warmup=True, gamma=None) == pytest.approx(0.999)  # (1+t)/(10+t) > 0.999 from t = 8991
+    assert ema_beta(5000, 1, decay=0.999, warmup=True, gamma=None) == pytest.approx(5001 / 5010)
+    assert ema_beta(10, 1, decay=0.999, warmup=True, gamma=None) == pytest.approx(11 / 20)
+    assert ema_beta(10, 2, decay=0.9, warmup=False, gamma=None) == pytest.approx(0.81)
 
 
 def test_ema_is_the_sampling_network_and_starts_as_a_copy():
@@ -172,7 +172,7 @@ def test_the_module_receives_built_parts():
 def _composed(*overrides: str):
     from hydra import compose, initialize_config_dir
 
-    from spodify.config import register_configs
+    from spodify.entry import register_configs
 
     register_configs()
     conf = Path(__file__).resolve().parents[1] / "conf"
@@ -198,7 +198,7 @@ def test_hydra_and_the_checkpoint_loader_build_the_same_network():
 
     cfg = _composed("model=mlp_small")
     torch.manual_seed(3)
-    net, _ = instantiate_parts(cfg)
+    net = instantiate_parts(cfg).net
     torch.manual_seed(3)
     plain = build_network(OmegaConf.to_container(cfg.model), 6)
     assert type(net) is type(plain)
@@ -208,29 +208,29 @@ def test_hydra_and_the_checkpoint_loader_build_the_same_network():
 
 # ----------------------------------------------------------------------------- logged sums, by name
 def test_training_sums_sit_in_their_named_slots():
-    """_accumulate adds L, L_α, L_C and the σ-binned sums where SumSlots says; the logged means follow."""
+    """TrainingSums.add puts L, L_α, L_C and the σ-binned sums where SumSlots says; the logged means follow."""
     from spodify.diffusion.loss import LossTerms
 
     m = _module(**{"monitor.sigma_bins": 3})
-    slots = m.hot.slots
+    slots = m.sums.slots
     assert (slots.bins, slots.size, slots.grad_norm, slots.guide_loss) == (3, 11, 9, 10)
     edges = m.sigma_edges.exp()
     sigma = torch.stack([edges[0] / 2, edges[1] * 2, edges[1] * 2])  # bin 0, then bin 2 twice (bin 1 empty)
     terms = LossTerms(sigma=sigma, loss_alpha=torch.tensor([1.0, 2.0, 3.0]), loss_basis=torch.tensor([0.5, 0.5, 1.0]),
                       loss=torch.tensor([1.0, 2.0, 4.0]))
-    m._accumulate(terms)
-    m.hot.acc[slots.grad_norm] += 5.0
+    m.sums.add(terms, m.sigma_edges)
+    m.sums.add_at(slots.grad_norm, torch.tensor(5.0))
     assert m.guide is not None  # the default trains a guide: its loss has a slot of its own
-    m.hot.acc[slots.guide_loss] += 1.5
-    acc = m.hot.acc
+    m.sums.add_at(slots.guide_loss, torch.tensor(1.5))
+    acc = m.sums.acc
     assert acc[slots.LOSS] == 7.0 and acc[slots.LOSS_ALPHA] == 6.0 and acc[slots.LOSS_BASIS] == 2.0
     assert acc[slots.loss_by_sigma].tolist() == [1.0, 0.0, 6.0] and acc[slots.count_by_sigma].tolist() == [1.0, 0.0, 2.0]
-    metrics = m._interval_metrics(acc.tolist(), world=1)
+    metrics = m.sums.means(acc.tolist(), world=1, names=m.sigma_bin_names())
     low, _, high = m.sigma_bin_names()
     assert metrics == {"train/loss": pytest.approx(7 / 3), "train/loss_alpha": 2.0, "train/loss_basis": pytest.approx(2 / 3),
                        f"train_loss_by_sigma/{low}": 1.0, f"train_loss_by_sigma/{high}": 3.0, "train/grad_norm": 5.0,
                        "train/guide_loss": pytest.approx(0.5)}
-    assert m._interval_metrics(acc.tolist(), world=2)["train/loss"] == pytest.approx(7 / 6)  # sums over 2 ranks' samples
+    assert m.sums.means(acc.tolist(), world=2, names=m.sigma_bin_names())["train/loss"] == pytest.approx(7 / 6)  # sums over 2 ranks' samples
 
 
 def test_validation_means_come_from_the_named_sums():

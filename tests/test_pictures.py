@@ -12,6 +12,8 @@ import trimesh
 
 from spodify.config import DataConfig, EncoderConfig
 from spodify.data.procedural import generate_shape
+from spodify.encoder.artifact import SpectralArtifact
+from spodify.encoder.store import CoefficientStore
 from spodify.pipeline.prepare import prepare_artifact
 from spodify.viz.pictures import (
     _columns_and_mean,
@@ -24,8 +26,6 @@ from spodify.viz.pictures import (
     tsne_rows,
     write_artifact_pictures,
 )
-from spodify.encoder.artifact import SpectralArtifact
-from spodify.encoder.store import CoefficientStore
 
 
 @pytest.fixture(scope="module")

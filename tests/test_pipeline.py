@@ -8,11 +8,11 @@ import pytest
 import trimesh
 from omegaconf import OmegaConf
 
-from spodify.config import DataConfig, EncoderConfig, TrainConfig
+from spodify.config import DataConfig, EncoderConfig, EvaluateConfig, TrainConfig
 from spodify.diffusion.loss import check_basis_shortcut
-from spodify.pipeline.prepare import prepare_artifact
-from spodify.pipeline.evaluate import EvaluateConfig, evaluate
 from spodify.encoder.artifact import SpectralArtifact
+from spodify.pipeline.evaluate import evaluate
+from spodify.pipeline.prepare import prepare_artifact
 from spodify.training.run import train
 
 warnings.filterwarnings("ignore", message=".*(LeafSpec|smaller than the logging interval|weights_only).*")
@@ -237,13 +237,13 @@ def test_novelty_of_copies_and_of_the_oracle_against_every_training_row(real, tm
     T, _ = pointclouds(sources, 1024, 11, "unit_cube", "t")
     copies, _ = pointclouds(sources, 1024, 12, "unit_cube", "c")  # the same shapes sampled afresh
     oracle_meshes = decode_features(alpha, art, progress=False)
-    O, keep = pointclouds(oracle_meshes, 1024, 13, "unit_cube", "o")
+    oracle_pc, keep = pointclouds(oracle_meshes, 1024, 13, "unit_cube", "o")
     tests_pc, _ = pointclouds(_source_meshes(art.meta, art.split_ids("test"), "test", progress=False), 1024, 14, "unit_cube", "r")
-    d_copy, d_oracle = novelty(copies, T, progress=False), novelty(O, T, progress=False)
+    d_copy, d_oracle = novelty(copies, T, progress=False), novelty(oracle_pc, T, progress=False)
     d_test = novelty(tests_pc, T, progress=False)["distances"]
     from spodify.metrics import chamfer_distance
 
-    recon = np.array([chamfer_distance(O[k], T[i]) for k, i in enumerate(keep)])
+    recon = np.array([chamfer_distance(oracle_pc[k], T[i]) for k, i in enumerate(keep)])
     assert np.all(d_oracle["distances"] <= recon * (1 + 1e-5) + 1e-9)  # nearest is at most its own source
     # copies sit far below new shapes; the oracle between (at R = 24 its reconstruction error is about a
     # chair-to-chair distance, so only the order is pinned here; the default's numbers are in docs/results.md)

@@ -162,7 +162,8 @@ def test_report_shows_optional_keys_only_when_present():
 @pytest.fixture(scope="module")
 def folder_eval(tmp_path_factory):
     """evaluate.py samples= references= train=: 6 solids against 4, novelty on 6 (a real evaluation)."""
-    from spodify.pipeline.evaluate import EvaluateConfig, evaluate_folders
+    from spodify.config import EvaluateConfig
+    from spodify.pipeline.evaluate import evaluate_folders
     from tests.test_entry_points import solid
 
     base = tmp_path_factory.mktemp("report")

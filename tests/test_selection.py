@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ import spodify.metrics
 from spodify.config import DataConfig, EncoderConfig
 from spodify.data.procedural import generate_shape, shape_params
 from spodify.data.sources import list_sources
+from spodify.encoder.artifact import SpectralArtifact
 from spodify.encoder.encode import store_for
 from spodify.pipeline.prepare import cluster_fit_ids, encode_sources, prepare_artifact
 from spodify.selection import (
@@ -28,7 +28,6 @@ from spodify.selection import (
     select_representatives,
     surface_clouds,
 )
-from spodify.encoder.artifact import SpectralArtifact
 
 PER_FAMILY = 5
 FAMILIES = ("airplane", "pedestal", "four_legs", "torus")
@@ -206,38 +205,42 @@ def test_select_representatives_returns_a_record_and_writes_only_its_caches(tmp_
 
 
 def test_chamfer_matrix_is_cached_and_resumes(tmp_path, monkeypatch, families):
-    rng = np.random.default_rng(0)
-    X = rng.random((11, 64, 3)).astype(np.float32)
-    keys = [f"key{i}" for i in range(11)]
-    ref = spodify.metrics.pairwise_chamfer(X, progress=False)
+    """The selection's matrix resumes through the Chamfer engine's tiles and is kept by its keys."""
+    from spodify.metrics import nn_kernels
 
-    real = spodify.metrics.pairwise_chamfer
+    rng = np.random.default_rng(0)
+    X = rng.random((70, 64, 3)).astype(np.float32)
+    keys = [f"key{i}" for i in range(70)]
+    ref = spodify.metrics.pairwise_chamfer(X, progress=False)
+    real = nn_kernels.chamfer_pairs
     calls = []
 
-    def flaky(*args, **kw):
+    def flaky(*a):
         calls.append(1)
         if len(calls) == 3:
-            raise KeyboardInterrupt  # killed in the middle of the second strip
-        return real(*args, **kw)
+            raise KeyboardInterrupt  # killed in the middle of the third tile
+        return real(*a)
 
-    monkeypatch.setattr(spodify.metrics, "pairwise_chamfer", flaky)
+    monkeypatch.setattr(spodify.metrics.chamfer, "default_threads", lambda: 1)
+    monkeypatch.setattr(nn_kernels, "chamfer_pairs", flaky)
     with pytest.raises(KeyboardInterrupt):
-        chamfer_matrix(X, keys, cache_dir=tmp_path, block_rows=4, progress=False)
-    assert len(list(tmp_path.glob("*.parts/*.npy"))) == 1  # the first strip survived
+        chamfer_matrix(X, keys, cache_dir=tmp_path, progress=False)
+    assert len(list(tmp_path.glob("*.parts/*.npy"))) == 2  # the first two tiles survived
     calls.clear()
-    monkeypatch.setattr(spodify.metrics, "pairwise_chamfer", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
-    D, cached = chamfer_matrix(X, keys, cache_dir=tmp_path, block_rows=4, progress=False)
-    assert not cached and len(calls) == 3  # strip 2 (diag + right) and 3 (diag only); strip 1 reused
+    monkeypatch.setattr(nn_kernels, "chamfer_pairs", lambda *a: (calls.append(1), real(*a))[1])
+    D, cached = chamfer_matrix(X, keys, cache_dir=tmp_path, progress=False)
+    total = len(calls) + 2
+    assert not cached and len(calls) == total - 2 and total > 3  # the two finished tiles reused
     np.testing.assert_allclose(D, ref, rtol=1e-6, atol=1e-9)
     assert np.all(np.diag(D) == 0) and np.array_equal(D, D.T)
     assert not list(tmp_path.glob("*.parts"))
-    # cached: no cloud, no Chamfer needed
-    monkeypatch.setattr(spodify.metrics, "pairwise_chamfer", lambda *a, **k: 1 / 0)
+    # cached by its keys: no cloud, no Chamfer needed
+    monkeypatch.setattr(nn_kernels, "chamfer_pairs", lambda *a: 1 / 0)
     D2, cached = chamfer_matrix(lambda: 1 / 0, keys, cache_dir=tmp_path, n_points=64, progress=False)
     assert cached and np.array_equal(D, D2)
-    # another key order is another matrix
+    # another key order is another matrix (its clouds are needed)
     with pytest.raises(ZeroDivisionError):
-        chamfer_matrix(X, keys[::-1], cache_dir=tmp_path, progress=False)
+        chamfer_matrix(lambda: 1 / 0, keys[::-1], cache_dir=tmp_path, n_points=64, progress=False)
 
 
 # --------------------------------------------------------------------------- #
@@ -260,7 +263,7 @@ def test_prepare_artifact_with_cluster_selection(family_folder, tmp_path, monkey
     assert len(cands) == 20 and len(rec["labels"]) == 20
     assert rec["cluster_sizes"] == [5, 5, 5, 5]
     for rep, size in zip(rec["ids"], rec["cluster_sizes"]):
-        members = [c for c, l in zip(cands, rec["labels"]) if l == rec["labels"][cands.index(rep)]]
+        members = [c for c, lab in zip(cands, rec["labels"]) if lab == rec["labels"][cands.index(rep)]]
         assert len(members) == size and len({m.split("_")[0] for m in members}) == 1  # pure
     assert np.asarray(rec["embedding"]).shape == (20, 19)
     assert len(rec["eigenvalues"]) == 19 and rec["epsilon"] > 0

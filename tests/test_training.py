@@ -13,9 +13,9 @@ from omegaconf import OmegaConf
 
 from spodify.config import TrainConfig
 from spodify.diffusion.loss import SpoDifyLoss
+from spodify.testing import make_synthetic_artifact
 from spodify.training.datamodule import DeviceBatches, SpectralDataModule
 from spodify.training.run import build, resolve_ckpt_path, train
-from spodify.testing import make_synthetic_artifact
 
 torch.set_num_threads(1)
 warnings.filterwarnings("ignore", message=".*(LeafSpec|smaller than the logging interval|weights_only).*")
@@ -293,7 +293,7 @@ def test_grad_clip_folded_into_fused_adamw_matches_clip_grad_norm():
 
 
 def test_lr_factor_warmup_stable_decay():
-    from spodify.training.module import lr_factor
+    from spodify.training.schedule import lr_factor
 
     assert [lr_factor(s, 100) for s in (0, 50, 99)] == [1.0, 1.0, 1.0]  # constant by default
     assert lr_factor(0, 100, warmup_steps=4) == pytest.approx(0.25) and lr_factor(3, 100, warmup_steps=4) == 1.0
@@ -305,12 +305,12 @@ def test_lr_factor_warmup_stable_decay():
 
 
 def test_decay_schedule_follows_the_global_step_across_a_resume(art, tmp_path):
-    """A run trained at constant LR and resumed with optim.decay_steps decays over the last
+    """A run trained at constant LR and resumed with scheduler.decay_steps decays over the last
     steps of the new max_steps (the schedule reads the trainer's step, not its own counter)."""
     import lightning.pytorch as pl
 
     train(tiny_cfg(art.root, **{"trainer.max_steps": 30}), run_dir=tmp_path)  # constant LR, no scheduler saved
-    cfg = tiny_cfg(art.root, **{"trainer.max_steps": 50, "optim.decay_steps": 10, "ckpt_path": "last"})
+    cfg = tiny_cfg(art.root, **{"trainer.max_steps": 50, "scheduler.decay_steps": 10, "ckpt_path": "last"})
     dm, module, trainer = build(cfg, tmp_path)
     lrs: dict[int, float] = {}
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from spodify.config import DataConfig, EncoderConfig
-from spodify.encoder.encode import project_meshes, store_for
-from spodify.pipeline.prepare import prepare_artifact
 from spodify.encoder.artifact import SpectralArtifact, artifact_is_complete, save_artifact
 from spodify.encoder.basis import fit_spectral_basis, project, reconstruct, truncation_errors
+from spodify.encoder.encode import project_meshes, store_for
+from spodify.pipeline.prepare import prepare_artifact
 
 R = 32
 
@@ -18,7 +18,7 @@ R = 32
 def artifact(tmp_path_factory):
     cache = tmp_path_factory.mktemp("cache")
     data = DataConfig(name="chairs", family="chairs", num_shapes=14, validation_fraction=0.1, test_fraction=0.2)
-    enc = EncoderConfig(resolution=R, workers=2)
+    enc = EncoderConfig(resolution=R, workers=2, store_projected="full")  # the tests read every split's full row
     path = prepare_artifact(data, enc, cache, progress=False)
     return SpectralArtifact.load(path), data, enc, cache
 

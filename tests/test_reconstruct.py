@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
-
 from scipy.spatial import cKDTree
 
 from spodify.metrics.chamfer import chamfer_distance
-from spodify.pipeline.reconstruct import compare_meshes, _summary
+from spodify.pipeline.reconstruct import _summary, compare_meshes
 
 
 def test_reconstruction_chamfer_is_squared_distances_both_ways():

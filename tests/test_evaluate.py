@@ -6,8 +6,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from spodify.config import EvaluateConfig
 from spodify.data.procedural import generate_shape
-from spodify.pipeline.evaluate import EvaluateConfig, evaluate, evaluate_sweep, run_overrides
+from spodify.pipeline.evaluate import evaluate, evaluate_sweep, run_overrides
 
 
 def _folder(root: Path, family: str, start: int, n: int) -> Path:

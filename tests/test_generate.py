@@ -15,8 +15,8 @@ from omegaconf import OmegaConf
 
 from spodify.config import GenerateConfig, TrainConfig
 from spodify.pipeline.generate import find_checkpoint, load_model, resolve_shape, run_generate, slerp
-from spodify.training.run import train
 from spodify.testing import make_synthetic_artifact
+from spodify.training.run import train
 
 torch.set_num_threads(1)
 warnings.filterwarnings("ignore", message=".*(LeafSpec|smaller than the logging interval|weights_only).*")
