@@ -3,24 +3,28 @@
 # cores; the size is measured in docs/performance.md, "make demo"):
 # prepare (encode + SVD) → reconstruct → train → generate (+ gallery) → evaluate (+ report.html).
 # It is the default run made smaller where that is cheap — fewer chairs (3000, so 2400 training
-# rows on a basis of 1000), fewer steps — and the same where it makes chairs: every training row
-# projected and trained on, the default network with its autoguidance guide, the power EMA, batch 64.
+# rows on a basis of 1000), fewer and larger steps (4000 at batch 256: on two cores a batch of 256
+# trains 1.7× the rows per second of the default's 64) — and the same where it makes chairs: every
+# training row projected and trained on, the default network with its autoguidance guide, the power EMA.
 # Usage: scripts/demo.sh [python]   (make demo passes the project's venv); DEMO_* variables resize it.
 set -euo pipefail
 PY=${1:-python}
 OUT=${DEMO_DIR:-outputs/demo}
 N=${DEMO_SHAPES:-3000}
-STEPS=${DEMO_STEPS:-9000}
+STEPS=${DEMO_STEPS:-4000}
+BATCH=${DEMO_BATCH:-256}
 REFS=${DEMO_REFERENCES:-200}
 COMMON="data.num_shapes=$N encoder.pictures=${DEMO_PICTURES:-false} paths.cache_dir=${DEMO_CACHE:-.cache}"   # data=chairs: 10 % validation, 10 % test, basis on min(1000, rest)
 
 echo "== 1/4 prepare + reconstruct: $N procedural chairs at 64³ → spectral basis; 2 shapes per split rebuilt from d=512 features"
 $PY generate.py mode=reconstruct $COMMON d=512 max_shapes=2 n_points=10000 out_dir=$OUT/reconstruct
 
-echo "== 2/4 train: EDM on d=512 spectral features of every training chair, $STEPS steps (guide beside it)"
-# guide.weight=4 (the default's is 3): chosen on 200 validation chairs of a 9000-step run (docs/performance.md,
-# "make demo"): single-component samples 32 → 40.5 %, 1-NNA 71 → 72 % (within its ±2.2 s.e.)
-$PY train.py $COMMON trainer.max_steps=$STEPS guide.weight=${DEMO_GUIDANCE:-4} monitor.preview_every_n_steps=$((STEPS / 2)) hydra.run.dir=$OUT/train
+echo "== 2/4 train: EDM on d=512 spectral features of every training chair, $STEPS steps of $BATCH rows (guide beside it)"
+# Chosen on the validation chairs (docs/performance.md, "make demo"): guide.weight=4 (the default's is 3;
+# single-component samples 32 → 40.5 %) and batch 256 at lr 2e-3, decayed linearly to 0 over the last
+# third (single 38.6 → 42.6 % of 500 samples against 9000 steps at batch 64, in less time).
+$PY train.py $COMMON trainer.max_steps=$STEPS batch_size=$BATCH optim.lr=${DEMO_LR:-2e-3} scheduler.decay_steps=$((STEPS / 3)) \
+  guide.weight=${DEMO_GUIDANCE:-4} monitor.preview_every_n_steps=$((STEPS / 2)) hydra.run.dir=$OUT/train
 
 echo "== 3/4 generate: 16 new chairs + gallery.png"
 $PY generate.py run_dir=$OUT/train num_samples=16
