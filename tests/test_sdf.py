@@ -588,3 +588,40 @@ def test_warm_compiles_every_kernel() -> None:
     from spodify.encoder.warm import warm
 
     assert warm(verbose=False) > 0
+
+
+_ENCODE_ROWS = """
+import sys
+import numpy as np
+from spodify.config import EncoderConfig
+from spodify.data.procedural import generate_shape
+from spodify.encoder.encode import encode_mesh, encoder_settings
+s = encoder_settings(EncoderConfig(resolution=64, workers=1))
+np.save(sys.argv[1], np.stack([encode_mesh(generate_shape("chairs", i), s)[0] for i in range(4)]))
+"""
+
+
+@pytest.mark.slow
+def test_compiled_and_cached_kernels_give_the_same_bits(tmp_path) -> None:
+    """A kernel compiled in this process and the same kernel loaded from numba's cache give the
+    same coefficients, bit for bit: a store's rows must not depend on whether a worker compiled.
+    (With fastmath flags on one kernel, `reassoc`/`contract`, these 4 chairs differed in
+    1202 of 4 × 34³ coefficients, by up to 1.3e-3: the far field at 64³.)"""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), OMP_NUM_THREADS="1")
+    rows = []
+    for run in ("compiles", "loads"):
+        out = tmp_path / f"{run}.npy"
+        subprocess.run([sys.executable, "-c", _ENCODE_ROWS, str(out)], env=env, check=True, timeout=600)
+        rows.append(np.load(out))
+    assert any((tmp_path / "numba").rglob("*.nbi")), "the first run wrote no cache"
+    np.testing.assert_array_equal(rows[0], rows[1])
+    # and the install's cache (this process) gives the same
+    from spodify.config import EncoderConfig
+    from spodify.encoder.encode import encode_mesh, encoder_settings
+
+    s = encoder_settings(EncoderConfig(resolution=64, workers=1))
+    np.testing.assert_array_equal(rows[1], np.stack([encode_mesh(generate_shape("chairs", i), s)[0] for i in range(4)]))

@@ -27,7 +27,7 @@ from spodify.encoder.store import CoefficientStore, settings_hash
 from spodify.encoder.wavelet import dwt_lowpass
 
 # Bump when the encoder's numerics change: old store rows are then never reused (history: docs/encoder.md).
-ENCODER_VERSION = 5
+ENCODER_VERSION = 6
 _KIND = {"tanh": 0, "clip": 1, "none": 2}  # `field_kernels.signed_limited`'s codes of the limiters
 ROW_SETTINGS = ("resolution", "pad", "limiter", "tanh_scale", "clip_value", "wavelet", "wavelet_mode")
 

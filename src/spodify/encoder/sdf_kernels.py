@@ -1033,12 +1033,14 @@ def _from_coarse8_plane(tab, sph, Dc, Tc, Rc, D, T, R, skip, final, ci, cand, wi
                     T[idx] = arg8[q]
 
 
-@nb.njit(nogil=True, cache=True, error_model="numpy", fastmath={"nsz", "arcp", "contract", "reassoc"})
+@nb.njit(**_JIT)
 def _tri_dist2_block(tab, t, x0, y0, z0, h, best8, arg8, dd) -> None:
     """`tri_dist2` of triangle t at the 8 cell centres (x0 + a h, y0 + b h, z0 + c h), a, b, c ∈
     {0, 1} (index 4a + 2b + c), branch-free so that the loop over the 8 vectorises (it does,
-    AVX2, measured: 1.2–1.4× the per-cell `tri_dist2`; its own fastmath flags allow FMA but no
-    inf/NaN assumptions); keeps the smaller in best8 and t in arg8 where it is smaller; dd (8,)
+    AVX2, measured: 1.2–1.4× the per-cell `tri_dist2`). Strict IEEE like every kernel here: with
+    fastmath ``contract``/``reassoc`` its results depended on whether the process compiled it or
+    loaded it from numba's cache (tests/test_sdf.py), for no measurable speed (256³ encode_mesh
+    0.484 against 0.494 s); keeps the smaller in best8 and t in arg8 where it is smaller; dd (8,)
     scratch."""
     s0x = tab[t, 0]
     s0y = tab[t, 1]
