@@ -231,3 +231,32 @@ def test_encode_mesh_equals_the_reference_stages():
     g = apply_limiter(sdf, settings["limiter"], settings["tanh_scale"], settings["clip_value"])
     ref = pywt.dwtn(g.astype(np.float64), settings["wavelet"], mode=settings["wavelet_mode"])["aaa"]
     np.testing.assert_allclose(row, ref.reshape(-1), rtol=0, atol=2e-6)
+
+
+def _blas_threads() -> int:
+    from threadpoolctl import threadpool_info
+
+    return max(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+
+
+def test_encoder_workers_run_one_blas_thread():
+    """A forked encoder worker inherits a BLAS pool already sized by the parent (OMP_NUM_THREADS is read
+    only when the library loads): `_init_worker` must shrink it to one thread, or two workers with two
+    BLAS threads each fight over two cores in every projection α = C V."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from threadpoolctl import threadpool_limits
+
+    from spodify.pipeline.prepare import _init_worker
+
+    with threadpool_limits(2):  # what the parent has on a 2-core machine
+        assert _blas_threads() == 2
+        with ProcessPoolExecutor(2, mp_context=get_context("fork"), initializer=_init_worker) as pool:
+            assert list(pool.map(_blas_threads_of, range(2))) == [1, 1]
+        with ProcessPoolExecutor(1, mp_context=get_context("fork")) as pool:  # the control: without it, two
+            assert pool.submit(_blas_threads_of, 0).result() == 2
+
+
+def _blas_threads_of(_: int) -> int:
+    return _blas_threads()

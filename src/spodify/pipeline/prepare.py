@@ -80,7 +80,13 @@ def _encode_task(source: ShapeSource, store_root: str, settings: dict) -> tuple[
 
 
 def _init_worker() -> None:
+    """One thread per worker process. numpy's BLAS reads OMP_NUM_THREADS only when it loads, which a
+    forked child has done already, so its pool is limited here (threadpoolctl): with two BLAS threads
+    per worker the projection α = C V of a 256³ chunk ran 5–10× slower on two cores."""
     os.environ["OMP_NUM_THREADS"] = "1"
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
     try:
         import torch
 
