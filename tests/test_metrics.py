@@ -441,3 +441,18 @@ def test_meshes_to_pointclouds():
         meshes_to_pointclouds([sph, None], n_points=8, progress=False)
     with pytest.raises(ValueError, match="index 2"):
         meshes_to_pointclouds([sph, sph, empty], n_points=8, progress=False)
+
+
+def test_edge_use_counts_equal_the_unique_rows_count():
+    """The int64-key edge count equals np.unique over the (a, b) rows, on closed, open and many-part meshes."""
+    from spodify.metrics.mesh_quality import edge_use_counts
+
+    box = trimesh.creation.box()
+    open_sphere = trimesh.creation.icosphere(2)
+    open_sphere.update_faces(np.arange(len(open_sphere.faces)) % 5 != 0)
+    parts = trimesh.util.concatenate([trimesh.creation.icosphere(1).apply_translation([3 * i, 0, 0]) for i in range(4)])
+    for mesh in (box, open_sphere, parts):
+        e = mesh.edges_sorted
+        _, inverse, counts = np.unique(e, axis=0, return_inverse=True, return_counts=True)
+        np.testing.assert_array_equal(edge_use_counts(e, len(mesh.vertices)), counts[inverse.ravel()])
+    assert set(edge_use_counts(open_sphere.edges_sorted, len(open_sphere.vertices)).tolist()) == {1, 2}

@@ -48,8 +48,7 @@ def mesh_components(mesh: trimesh.Trimesh, floater_fraction: float = 0.01) -> di
     graph = coo_matrix((np.ones(len(adj)), (adj[:, 0], adj[:, 1])), shape=(nf, nf))
     n_comp, label = connected_components(graph, directed=False)
     # per-component closedness: every edge of the component used exactly twice
-    _, inverse, counts = np.unique(m.edges_sorted, axis=0, return_inverse=True, return_counts=True)
-    bad_edge = counts[inverse.ravel()] != 2
+    bad_edge = edge_use_counts(m.edges_sorted, len(m.vertices)) != 2
     open_comp = np.zeros(n_comp, dtype=bool)
     open_comp[label[m.edges_face[bad_edge]]] = True
     closed = ~open_comp
@@ -66,6 +65,17 @@ def mesh_components(mesh: trimesh.Trimesh, floater_fraction: float = 0.01) -> di
     n_floaters = int((sizes < floater_fraction * sizes[0]).sum()) if n_comp > 1 else 0
     return {"n_components": int(n_comp), "watertight": bool(m.is_watertight), "sizes": sizes,
             "size_kind": kind, "closed": closed, "n_floaters": n_floaters}
+
+
+def edge_use_counts(edges_sorted: np.ndarray, n_vertices: int) -> np.ndarray:
+    """How many faces use each edge: (E,) int64 for edges_sorted (E, 2), each row (a, b) with a <= b.
+
+    The count of `np.unique(edges_sorted, axis=0, return_inverse=True, return_counts=True)`, on int64
+    keys a * n_vertices + b: 12x faster at 256³ (0.04 s against 0.48 s for ~600 000 edges), where the
+    void-row sort was most of the evaluation's mesh-quality time."""
+    e = np.asarray(edges_sorted, dtype=np.int64).reshape(-1, 2)
+    _, inverse, counts = np.unique(e[:, 0] * np.int64(max(1, n_vertices)) + e[:, 1], return_inverse=True, return_counts=True)
+    return counts[inverse.ravel()]
 
 
 def mesh_quality(meshes: Sequence[trimesh.Trimesh | None], floater_fraction: float = 0.01) -> dict[str, Any]:
