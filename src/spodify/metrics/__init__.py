@@ -35,8 +35,9 @@ from .generation import (
     one_nn_accuracy,
 )
 from .memorization import novelty_verdict
-from .mesh_quality import mesh_components, mesh_quality
+from .mesh_quality import mesh_components, mesh_quality, mesh_quality_row, quality_summary
 from .pointclouds import (
+    has_surface,
     mesh_pointcloud,
     meshes_to_pointclouds,
     normalize_unit_cube,
@@ -67,9 +68,12 @@ __all__ = [
     "mesh_components",
     "novelty_verdict",
     "mesh_quality",
+    "mesh_quality_row",
+    "quality_summary",
     "meshes_to_pointclouds",
     "mesh_pointcloud",
     "usable_pointclouds",
+    "has_surface",
     "normalize_unit_cube",
     "normalize_unit_sphere",
     "sample_surface",

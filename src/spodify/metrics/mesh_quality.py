@@ -16,7 +16,7 @@ are judged by geometry, not by their vertex list):
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -24,7 +24,7 @@ import trimesh
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-__all__ = ["mesh_quality", "mesh_components"]
+__all__ = ["mesh_quality", "mesh_quality_row", "quality_summary", "mesh_components"]
 
 
 def mesh_components(mesh: trimesh.Trimesh, floater_fraction: float = 0.01) -> dict[str, Any]:
@@ -78,8 +78,45 @@ def edge_use_counts(edges_sorted: np.ndarray, n_vertices: int) -> np.ndarray:
     return counts[inverse.ravel()]
 
 
-def mesh_quality(meshes: Sequence[trimesh.Trimesh | None], floater_fraction: float = 0.01) -> dict[str, Any]:
-    """Quality summary over a list of meshes.
+def mesh_quality_row(mesh: trimesh.Trimesh | None, floater_fraction: float = 0.01) -> tuple[int, bool, int, bool]:
+    """(components, watertight, floaters, empty) of one mesh; (0, False, 0, True) for None or a face-less mesh.
+
+    One row of `mesh_quality`, so a set can be judged one mesh at a time (at 256³ a few hundred
+    decoded meshes do not fit in memory together) and summed with `quality_summary`."""
+    if mesh is None or len(mesh.faces) == 0:
+        return 0, False, 0, True
+    st = mesh_components(mesh, floater_fraction)
+    return st["n_components"], st["watertight"], st["n_floaters"], False
+
+
+def quality_summary(rows: Sequence[tuple[int, bool, int, bool]]) -> dict[str, Any]:
+    """`mesh_quality`'s summary of per-mesh rows from `mesh_quality_row` (at least one)."""
+    if len(rows) == 0:
+        raise ValueError("mesh_quality needs at least one mesh")
+    comps = [int(r[0]) for r in rows]
+    tight = [bool(r[1]) for r in rows]
+    floaters = [int(r[2]) for r in rows]
+    c = np.asarray(comps)
+    return {
+        "single_component": 100.0 * float((c == 1).mean()),
+        "watertight": 100.0 * float(np.mean(tight)),
+        "mean_components": float(c.mean()),
+        "with_floaters": 100.0 * float((np.asarray(floaters) > 0).mean()),
+        "n_meshes": len(rows),
+        "n_empty": int(sum(bool(r[3]) for r in rows)),
+        "components": comps,
+        "is_watertight": tight,
+        "floaters": floaters,
+    }
+
+
+def _check_fraction(floater_fraction: float) -> None:
+    if not 0.0 <= floater_fraction < 1.0:
+        raise ValueError("floater_fraction must be in [0, 1)")
+
+
+def mesh_quality(meshes: Iterable[trimesh.Trimesh | None], floater_fraction: float = 0.01) -> dict[str, Any]:
+    """Quality summary over meshes, read one at a time (a lazy sequence never holds them all).
 
     Args:
         meshes: ``N`` meshes (``None`` / empty allowed, see module docstring).
@@ -92,34 +129,5 @@ def mesh_quality(meshes: Sequence[trimesh.Trimesh | None], floater_fraction: flo
         ``components`` (list[int]), ``is_watertight`` (list[bool]), ``floaters``
         (list[int], floater count per mesh).
     """
-    if len(meshes) == 0:
-        raise ValueError("mesh_quality needs at least one mesh")
-    if not 0.0 <= floater_fraction < 1.0:
-        raise ValueError("floater_fraction must be in [0, 1)")
-    comps: list[int] = []
-    tight: list[bool] = []
-    floaters: list[int] = []
-    n_empty = 0
-    for mesh in meshes:
-        if mesh is None or len(mesh.faces) == 0:
-            n_empty += 1
-            comps.append(0)
-            tight.append(False)
-            floaters.append(0)
-            continue
-        st = mesh_components(mesh, floater_fraction)
-        comps.append(st["n_components"])
-        tight.append(st["watertight"])
-        floaters.append(st["n_floaters"])
-    c = np.asarray(comps)
-    return {
-        "single_component": 100.0 * float((c == 1).mean()),
-        "watertight": 100.0 * float(np.mean(tight)),
-        "mean_components": float(c.mean()),
-        "with_floaters": 100.0 * float((np.asarray(floaters) > 0).mean()),
-        "n_meshes": len(meshes),
-        "n_empty": n_empty,
-        "components": comps,
-        "is_watertight": tight,
-        "floaters": floaters,
-    }
+    _check_fraction(floater_fraction)
+    return quality_summary([mesh_quality_row(m, floater_fraction) for m in meshes])

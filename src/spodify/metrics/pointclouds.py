@@ -31,6 +31,7 @@ __all__ = [
     "meshes_to_pointclouds",
     "mesh_pointcloud",
     "usable_pointclouds",
+    "has_surface",
 ]
 
 Normalization = Literal["unit_cube", "unit_sphere"] | None
@@ -163,7 +164,8 @@ def normalize_unit_sphere(
     return (q / r * radius).astype(dtype)
 
 
-def _usable(mesh: trimesh.Trimesh | None) -> bool:
+def has_surface(mesh: trimesh.Trimesh | None) -> bool:
+    """Whether a mesh can be sampled: a trimesh with faces of non-zero total area (not None, not empty)."""
     return mesh is not None and isinstance(mesh, trimesh.Trimesh) and len(mesh.faces) > 0 and float(mesh.area) > 0
 
 
@@ -211,10 +213,12 @@ def usable_pointclouds(
     index), so a set sampled in chunks gets the same clouds as in one call.
     """
     _check_args(normalization, seed)
-    keep = [j for j, m in enumerate(meshes) if _usable(m)]
-    out = np.empty((len(keep), n_points, 3), dtype=np.float32)
-    for k, j in enumerate(tqdm(keep, desc=desc, unit="mesh", disable=not progress)):
-        out[k] = mesh_pointcloud(meshes[j], n_points, seed, first_index + j, normalization)
+    clouds, keep = [], []
+    for j, mesh in enumerate(tqdm(meshes, desc=desc, unit="mesh", disable=not progress)):  # one read of each mesh
+        if has_surface(mesh):
+            clouds.append(mesh_pointcloud(mesh, n_points, seed, first_index + j, normalization))
+            keep.append(j)
+    out = np.stack(clouds) if clouds else np.empty((0, n_points, 3), dtype=np.float32)
     return out, keep
 
 

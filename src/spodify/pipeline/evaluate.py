@@ -43,10 +43,19 @@ from spodify.baselines import BASELINES, baseline_alpha
 from spodify.config import POINTCLOUD_NORMALIZATIONS, DataConfig, EvaluateConfig
 from spodify.data.meshio import MESH_SUFFIXES, MeshError, load_mesh
 from spodify.data.sources import list_sources
-from spodify.encoder.decode import decode_features
 from spodify.io import atomic_save_npy, atomic_write_bytes, atomic_write_json, atomic_write_text
-from spodify.metrics import generation_metrics, mesh_quality, novelty, novelty_verdict, usable_pointclouds
+from spodify.metrics import (
+    generation_metrics,
+    has_surface,
+    mesh_pointcloud,
+    mesh_quality_row,
+    novelty,
+    novelty_verdict,
+    quality_summary,
+    usable_pointclouds,
+)
 from spodify.pipeline.generate import find_checkpoint, generate_samples, load_model, samples_key
+from spodify.pipeline.mesh_sets import decoded_meshes, mesh_files
 from spodify.timing import Stopwatch
 from spodify.validation import validate_config
 
@@ -95,6 +104,25 @@ def pointclouds(meshes: Sequence[trimesh.Trimesh | None], n_points: int, seed: i
     return usable_pointclouds(meshes, n_points, seed, normalization, first_index=first_index, progress=bool(desc), desc=desc)
 
 
+def quality_and_clouds(meshes: Sequence[trimesh.Trimesh | None], cfg: EvaluateConfig, seed: int, desc: str
+                       ) -> tuple[dict[str, Any], np.ndarray, list[int]]:
+    """One read of each mesh of a set (a list or a `LazyMeshes`): `mesh_quality`'s summary, and the
+    clouds (K, P, 3) and indices of the meshes with a surface, as `pointclouds` gives them (mesh i
+    sampled as index i). A lazy set holds one chunk at a time, so a 256³ set never sits in memory whole."""
+    if cfg.normalization not in POINTCLOUD_NORMALIZATIONS:
+        raise ValueError(f"unknown normalization {cfg.normalization!r}; choose unit_cube or unit_sphere")
+    if len(meshes) == 0:
+        raise ValueError("mesh_quality needs at least one mesh")
+    rows, clouds, keep = [], [], []
+    for i, mesh in enumerate(tqdm(meshes, desc=desc, unit="mesh", disable=not cfg.progress)):
+        rows.append(mesh_quality_row(mesh))
+        if has_surface(mesh):
+            clouds.append(mesh_pointcloud(mesh, cfg.n_points, seed, i, cfg.normalization))
+            keep.append(i)
+    pc = np.stack(clouds) if clouds else np.zeros((0, cfg.n_points, 3), np.float32)
+    return quality_summary(rows), pc, keep
+
+
 def evaluate_sets(
     samples: Sequence[trimesh.Trimesh | None],
     references: Sequence[trimesh.Trimesh] | None,
@@ -110,6 +138,8 @@ def evaluate_sets(
 ) -> dict[str, Any]:
     """All metrics between two mesh sets; writes metrics.{json,csv,md} and plots to out_dir.
 
+    samples: a list, or a `spodify.pipeline.mesh_sets.LazyMeshes` (files, decoded rows) read once for
+    quality and clouds, so that a set of 256³ meshes is never in memory whole.
     ref_pc / train_pc: the references' / training shapes' clouds (K, P, 3) when already
     sampled (then `references` / `train` may be None); train_mesh(i): the i-th training mesh,
     for the novelty picture (default: train[i]). Stage times go to `timer` and to
@@ -122,8 +152,8 @@ def evaluate_sets(
     device = None if cfg.device == "auto" else cfg.device
     t0 = time.perf_counter()
     with timer.step("point clouds"):
-        quality = mesh_quality(list(samples))
-        s_pc, s_keep = pointclouds(samples, cfg.n_points, cfg.seed, cfg.normalization, "points: samples")
+        label = (extra or {}).get("generator", "samples")
+        quality, s_pc, s_keep = quality_and_clouds(samples, cfg, cfg.seed, f"quality + points: {label}")
         if ref_pc is None:
             ref_pc, _ = pointclouds(references or [], cfg.n_points, cfg.seed + 1_000_003, cfg.normalization, "points: references")
         if train_pc is None and train is not None and len(train):
@@ -499,8 +529,7 @@ def evaluate_run(cfg: EvaluateConfig) -> dict[str, Any]:
     sample_dir = run_dir / "samples"
     with timer.step("sampling"):
         gen = _samples_for(generator, artifact, sample_dir, n, cfg)
-        files = gen["meshes"][:n]
-        samples = [trimesh.load(sample_dir / f, force="mesh", process=False) if f else None for f in files]
+        samples = mesh_files(sample_dir, gen["meshes"][:n])  # read when scored, one at a time
     with timer.step("point clouds"):
         ref_pc, _ = artifact_clouds(artifact, ref_ids, cfg, cfg.seed + 1_000_003, f"{cfg.split} references")
         train_alpha, train_ids = artifact.training_rows(generator.d, include_projected=generator.trains_on_projected)
@@ -588,7 +617,7 @@ def evaluate_baselines(artifact, train_alpha: np.ndarray, ref_pc: np.ndarray, tr
         key = baseline_key(kind, artifact.content_hash, train_alpha, n, ref_pc, train_pc, cfg)
         if key not in _BASELINE_ROWS:
             alpha = baseline_alpha(kind, train_alpha, n, seed=cfg.seed)
-            meshes = decode_features(alpha, artifact, progress=cfg.progress)
+            meshes = decoded_meshes(alpha, artifact)  # decoded as scored, a batch at a time (256³: GBs together)
             r = evaluate_sets(meshes, None, out / "baselines" / kind, None, cfg,
                               {"generator": kind, "split": cfg.split, "d": int(train_alpha.shape[1])},
                               ref_pc=ref_pc, train_pc=train_pc, train_mesh=train_mesh)

@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import trimesh
 
 from spodify.io import atomic_write_json
+from spodify.pipeline.mesh_sets import LazyMeshes, mesh_files
 from spodify.timing import Stopwatch
 
 
@@ -99,7 +99,7 @@ def evaluate_run_per_category(
 
     per: dict[str, dict] = {}
     rows: list[dict] = []
-    all_samples: list[trimesh.Trimesh | None] = []
+    sample_sets: list[LazyMeshes] = []  # each category's sample files, read when scored
     all_asked: list[int] = []
     ref_clouds, ref_labels, train_clouds, train_kept_ids, galleries = [], [], [], [], {}
     for k, name in enumerate(cats):
@@ -109,9 +109,7 @@ def evaluate_run_per_category(
         sample_dir = run_dir / "samples_by_category" / name
         with timer.step("sampling"):
             gen = _category_samples(generator, artifact, sample_dir, n_k, k, cfg)
-            samples = [
-                trimesh.load(sample_dir / f, force="mesh", process=False) if f else None for f in gen["meshes"][:n_k]
-            ]
+            samples = mesh_files(sample_dir, gen["meshes"][:n_k])  # read when scored, one at a time
         with timer.step("point clouds"):
             ref_pc, _ = artifact_clouds(artifact, refs[k], cfg, cfg.seed + 1_000_003, f"{cfg.split} references: {name}")
             mine = [i for i, lab in zip(train_ids, train_labels) if int(lab) == k]
@@ -152,7 +150,7 @@ def evaluate_run_per_category(
         per[name] = res
         rows.append(res)
         rows += [{**b, "category": name} for b in (res.get("baselines") or {}).values()]
-        all_samples += samples
+        sample_sets.append(samples)
         all_asked += [k] * len(samples)
         ref_clouds.append(ref_pc)
         ref_labels += [k] * len(ref_pc)
@@ -162,6 +160,7 @@ def evaluate_run_per_category(
         if gen.get("gallery"):
             galleries[f"{name}: sample gallery"] = sample_dir / gen["gallery"]
 
+    all_samples = LazyMeshes.concat(sample_sets)
     ref_all = np.concatenate(ref_clouds)
     train_all = np.concatenate(train_clouds) if train_clouds else None
     with timer.step("classifier"):  # every sample's nearest reference among all categories' references

@@ -33,6 +33,7 @@ from spodify.diffusion.generator import Generator, check_artifact_hash, last_che
 from spodify.encoder.artifact import SPLITS, SpectralArtifact
 from spodify.encoder.decode import decode_features
 from spodify.io import atomic_save_npy, atomic_write_json
+from spodify.pipeline.mesh_sets import decoded_meshes
 from spodify.pipeline.prepare import prepare_artifact, report_artifact_left_out
 from spodify.validation import validate_config
 
@@ -87,15 +88,15 @@ def _decode(alpha: np.ndarray, artifact: SpectralArtifact, progress: bool) -> li
 
 
 def _write_meshes(meshes: Sequence, out_dir: Path, stem: str, fmt: str) -> list[Optional[str]]:
-    paths: list[Optional[str]] = []
-    width = max(4 if stem == "sample" else 2, len(str(len(meshes) - 1)))
-    for i, mesh in enumerate(meshes):
-        if mesh is None or len(mesh.faces) == 0:
-            paths.append(None)
-            continue
-        p = save_mesh(mesh, out_dir / f"{stem}_{i:0{width}d}.{fmt}")  # atomic: temp file + rename
-        paths.append(p.name)
-    return paths
+    return [_write_mesh(m, i, len(meshes), out_dir, stem, fmt) for i, m in enumerate(meshes)]
+
+
+def _write_mesh(mesh, i: int, n: int, out_dir: Path, stem: str, fmt: str) -> Optional[str]:
+    """<out_dir>/<stem>_<i>.<fmt> (atomic: temp file + rename), zero-padded for n meshes; None for an empty mesh."""
+    if mesh is None or len(mesh.faces) == 0:
+        return None
+    width = max(4 if stem == "sample" else 2, len(str(n - 1)))
+    return save_mesh(mesh, out_dir / f"{stem}_{i:0{width}d}.{fmt}").name
 
 
 def _gallery(meshes: Sequence, path: Path, titles: Sequence[str], ncols: int) -> Optional[str]:
@@ -230,18 +231,23 @@ def write_samples(
     num_samples = len(alpha)
     atomic_save_npy(out_dir / "alpha.npy", alpha)
     if decode:
-        t0 = time.perf_counter()
-        meshes = _decode(alpha, artifact, progress)
-        t_decode = time.perf_counter() - t0
-        files = _write_meshes(meshes, out_dir, "sample", mesh_format)
-        shown = list(range(min(gallery_max, len(meshes))))
+        # decoded a batch at a time and written as they come: 1000 samples at 256³ are ~10 GB of meshes
+        meshes = iter(decoded_meshes(alpha, artifact))
+        files, shown, t_decode = [], [], 0.0
+        for i in tqdm(range(num_samples), desc="decode", unit="mesh", disable=not progress):
+            t0 = time.perf_counter()
+            mesh = next(meshes)
+            t_decode += time.perf_counter() - t0  # decoding alone, as before: not the file writes
+            files.append(_write_mesh(mesh, i, num_samples, out_dir, "sample", mesh_format))
+            if i < gallery_max:
+                shown.append(mesh)
         result.update(
             decoding_seconds=t_decode,
             decoding_seconds_per_object=t_decode / max(1, num_samples),
             num_valid=sum(f is not None for f in files),
             meshes=files,
-            gallery=_gallery([meshes[i] for i in shown], out_dir / "gallery.png",
-                             [titles[i] if titles is not None else f"sample {i}" for i in shown], 4)
+            gallery=_gallery(shown, out_dir / "gallery.png",
+                             [titles[i] if titles is not None else f"sample {i}" for i in range(len(shown))], 4)
             if shown else None,
         )
         result["seconds_per_object"] = result["sampling_seconds_per_object"] + result["decoding_seconds_per_object"]
