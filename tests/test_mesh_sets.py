@@ -135,3 +135,16 @@ def test_decoded_meshes_are_decode_features_meshes(tmp_path):
     one = lazy[5]  # one row alone (a picture): the same surface up to the GEMM's rounding
     if want[5] is not None:
         assert len(one.faces) > 0 and abs(one.area - want[5].area) < 1e-3 * want[5].area
+
+
+def test_decoded_sets_share_one_decoder(tmp_path):
+    """The oracle's and the Gaussian's sets decode through one V_d copy (4.3 GB at 256³, d = 512), not one each."""
+    from spodify.pipeline.mesh_sets import shared_decoder
+
+    art = make_synthetic_artifact(tmp_path / "art", n_fit=12, n_heldout=2, basis="shapes", resolution=24)
+    a, b = decoded_meshes(art.features[:2, :8], art), decoded_meshes(art.features[2:4, :8], art)
+    list(a), list(b)
+    first = shared_decoder(art, 8)
+    assert shared_decoder(art, 8) is first
+    list(decoded_meshes(art.features[:2, :6], art))  # another d: the d = 8 copy is let go
+    assert shared_decoder(art, 6) is not first and shared_decoder(art, 8) is not first

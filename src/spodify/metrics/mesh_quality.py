@@ -1,7 +1,10 @@
 """Mesh-level quality of generated shapes: connectivity, watertightness, floaters.
 
 Definitions (per mesh, after merging duplicate vertices on a copy, so triangle soups
-are judged by geometry, not by their vertex list):
+are judged by geometry, not by their vertex list, and dropping the faces that merging
+collapsed — two corners on one point: a segment with no area. Marching cubes makes those
+wherever the field equals the level on a grid point, a few per 64³ chair and tens per 256³
+one; counted, each was a component of its own, and a whole chair read as 13 pieces):
 
 * **components**: connected components of faces that share an edge (trimesh's
   ``face_adjacency``); faces meeting only at a vertex are separate components.
@@ -40,6 +43,10 @@ def mesh_components(mesh: trimesh.Trimesh, floater_fraction: float = 0.01) -> di
         ``closed`` ((C,) bool per component, same order), ``n_floaters`` (int).
     """
     m = trimesh.Trimesh(vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces), process=True)
+    f = np.asarray(m.faces)
+    collapsed = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    if collapsed.any():  # corners merged into one point: a segment, no surface (marching cubes at a grid point on the level)
+        m = trimesh.Trimesh(vertices=m.vertices, faces=f[~collapsed], process=False)
     nf = len(m.faces)
     if nf == 0:
         return {"n_components": 0, "watertight": False, "sizes": np.zeros(0), "size_kind": "area",

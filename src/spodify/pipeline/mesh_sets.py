@@ -22,7 +22,7 @@ from typing import Optional, overload
 import numpy as np
 import trimesh
 
-__all__ = ["LazyMeshes", "mesh_files", "decoded_meshes"]
+__all__ = ["LazyMeshes", "mesh_files", "decoded_meshes", "shared_decoder"]
 
 Mesh = Optional[trimesh.Trimesh]
 
@@ -97,15 +97,28 @@ def mesh_files(folder: str | Path, names: Sequence[Optional[str]]) -> LazyMeshes
 
 def decoded_meshes(alpha: np.ndarray, artifact, batch_size: int = 32, device: str = "cpu") -> LazyMeshes:
     """(n, d) spectral features (not normalised) decoded through the artifact's basis when read,
-    `batch_size` rows at a time (the meshes of `spodify.encoder.decode.decode_features`)."""
-    from spodify.encoder.decode import SpectralDecoder
+    `batch_size` rows at a time (the meshes of `spodify.encoder.decode.decode_features`).
 
+    The sets of one process share their decoder (`shared_decoder`): its V_d copy is 4.3 GB at
+    R = 256, d = 512, and the oracle's and the Gaussian's sets would otherwise hold one each."""
     alpha = np.atleast_2d(np.asarray(alpha))
-    decoder: list[SpectralDecoder] = []  # made on first read: building a set costs nothing
 
     def make(a: int, b: int) -> list[Mesh]:
-        if not decoder:
-            decoder.append(SpectralDecoder(artifact, alpha.shape[1], device))
-        return decoder[0].meshes(alpha[a:b], batch_size=batch_size)
+        return shared_decoder(artifact, alpha.shape[1], device).meshes(alpha[a:b], batch_size=batch_size)
 
     return LazyMeshes(len(alpha), make, chunk=batch_size)
+
+
+_DECODER: dict[tuple, object] = {}  # at most one: the last (artifact, d, device) decoded through
+
+
+def shared_decoder(artifact, d: int, device: str = "cpu"):
+    """The process's `SpectralDecoder` for (artifact, d, device), made on first use; asking for another
+    drops the one held first, so one V_d copy is alive at a time."""
+    from spodify.encoder.decode import SpectralDecoder
+
+    key = (str(artifact.root), artifact.content_hash, int(d), str(device))
+    if key not in _DECODER:
+        _DECODER.clear()
+        _DECODER[key] = SpectralDecoder(artifact, int(d), device)
+    return _DECODER[key]
