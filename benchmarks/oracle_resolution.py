@@ -87,14 +87,16 @@ def oracle_rows(art, ds: list[int], max_shapes: int, points: int) -> list[dict]:
                 mesh_format="ply", n_points=points, progress=True,
             )  # fmt: skip
             seconds = (time.perf_counter() - t0) / max(1, len(rows))
-            single = floaters = 0
+            one_piece, floating = [], []  # per chair, in `ids` order: paired comparisons between rows
             for r in rows:  # read back before the temporary folder goes
                 if not r.get("file"):
-                    floaters += 1
+                    one_piece.append(False)
+                    floating.append(True)
                     continue
                 comp = mesh_components(trimesh.load(r["file"], force="mesh", process=False))
-                single += int(comp["n_components"] == 1)
-                floaters += int(comp["n_floaters"] > 0)
+                one_piece.append(comp["n_components"] == 1)
+                floating.append(comp["n_floaters"] > 0)
+            single, floaters = sum(one_piece), sum(floating)
         cd = np.array([r["chamfer"] for r in rows if np.isfinite(r.get("chamfer", np.nan))])
         out.append(
             {
@@ -106,6 +108,7 @@ def oracle_rows(art, ds: list[int], max_shapes: int, points: int) -> list[dict]:
                 "cd_median": float(np.median(cd)) if len(cd) else float("nan"),
                 "iou": float(np.mean([r.get("iou", 0.0) for r in rows])),
                 "decode_s": seconds,
+                "one_piece": [bool(x) for x in one_piece],
             }
         )
         print(f"[oracle_resolution] d = {d}: one piece {out[-1]['single']:.0f} %, IoU {out[-1]['iou']:.3f}", flush=True)
@@ -118,7 +121,13 @@ def main(argv=None) -> int:
     ap.add_argument("--k", type=float, nargs="+", default=[1.0, 8.0], help="limiter scales k of g = ½ tanh(k f) − ½")
     ap.add_argument("--d", type=int, nargs="+", default=[256, 512, 1000])
     ap.add_argument("--num-shapes", type=int, default=1250, help="chairs in each artifact (8 %% validation, 8 %% test)")
-    ap.add_argument("--select-n", type=int, default=1000, help="fit rows of the basis")
+    ap.add_argument(
+        "--select-n",
+        type=int,
+        nargs="+",
+        default=[1000],
+        help="fit rows of the basis (several: one artifact each, the same validation chairs)",
+    )
     ap.add_argument("--max-shapes", type=int, default=100, help="validation chairs decoded per (R, k, d)")
     ap.add_argument("--points", type=int, default=20000, help="surface samples per mesh for the Chamfer distance")
     ap.add_argument("--cache", default=".cache")
@@ -128,29 +137,28 @@ def main(argv=None) -> int:
     results = []
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    for R in a.resolutions:
-        for k in a.k:
-            art, prep_s, per_row = build(R, k, a.num_shapes, a.select_n, max(a.d), a.cache, a.workers)
-            m = art.num_coefficients
-            base = {"R": R, "k": k, "m": m, "rank": art.rank, "prepare_s": prep_s, "encode_s_per_chair": per_row}
-            base["encode_wall_s"] = float(art.meta.get("encode_seconds", float("nan")))  # this artifact's missing rows
-            base["svd_s"] = float(art.meta.get("svd_seconds", float("nan")))
-            base["full_row_mb"] = 4 * m / 2**20
-            alpha_bytes = np.dtype(
-                art.meta.get("storage", {}).get("alpha_dtype", "float32")
-            ).itemsize  # float64 in alpha mode
-            base["alpha_row_kb"] = alpha_bytes * art.rank / 2**10
-            for row in oracle_rows(art, a.d, a.max_shapes, a.points):
-                results.append(dict(base, **row))
-            # after each (R, k), so that a stopped run keeps what it measured
-            out.write_text(json.dumps({"args": vars(a), "rows": results}, indent=1))
+    for R, k, n in [(R, k, n) for R in a.resolutions for k in a.k for n in a.select_n]:
+        art, prep_s, per_row = build(R, k, a.num_shapes, n, max(a.d), a.cache, a.workers)
+        m = art.num_coefficients
+        base = {"R": R, "k": k, "n": n, "m": m, "rank": art.rank, "prepare_s": prep_s, "encode_s_per_chair": per_row}
+        base["encode_wall_s"] = float(art.meta.get("encode_seconds", float("nan")))  # this artifact's missing rows
+        base["svd_s"] = float(art.meta.get("svd_seconds", float("nan")))
+        base["full_row_mb"] = 4 * m / 2**20
+        alpha_bytes = np.dtype(
+            art.meta.get("storage", {}).get("alpha_dtype", "float32")
+        ).itemsize  # float64 in alpha mode
+        base["alpha_row_kb"] = alpha_bytes * art.rank / 2**10
+        for row in oracle_rows(art, a.d, a.max_shapes, a.points):
+            results.append(dict(base, **row))
+        # after each (R, k, n), so that a stopped run keeps what it measured
+        out.write_text(json.dumps({"args": vars(a), "rows": results}, indent=1))
     lines = [
-        "| R | k | d | shapes | single % | floaters % | CD mean ×10³ | CD median ×10³ | IoU | decode s | encode s/chair | full row MB | α row KB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| R | k | n | d | shapes | single % | floaters % | CD mean ×10³ | CD median ×10³ | IoU | decode s | encode s/chair | full row MB | α row KB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
-            f"| {r['R']} | {r['k']:g} | {r['d']} | {r['shapes']} | {r['single']:.0f} | {r['floaters']:.0f} | "
+            f"| {r['R']} | {r['k']:g} | {r.get('n', '')} | {r['d']} | {r['shapes']} | {r['single']:.0f} | {r['floaters']:.0f} | "
             f"{1e3 * r['cd_mean']:.3f} | {1e3 * r['cd_median']:.3f} | {r['iou']:.3f} | {r['decode_s']:.2f} | "
             f"{r['encode_s_per_chair']:.3f} | {r['full_row_mb']:.2f} | {r['alpha_row_kb']:.1f} |"
         )
