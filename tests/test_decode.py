@@ -71,7 +71,8 @@ def decoded_chairs():
 
 
 def _reference_mesh(field, level):
-    """The decoder before the crop: marching cubes on the whole grid, trimesh with process=True."""
+    """The decoder before the crop: marching cubes on the whole grid, trimesh with process=True, less
+    the faces the merge collapsed (two corners on one grid point)."""
     from skimage.measure import marching_cubes
     from trimesh import Trimesh
 
@@ -79,6 +80,8 @@ def _reference_mesh(field, level):
     verts, faces, _, _ = marching_cubes(field, level=level, spacing=(1.0 / R,) * 3, gradient_direction="descent")
     mesh = Trimesh(vertices=verts + (0.5 / R - 0.5), faces=faces, process=True)
     mesh.metadata["merged"] = len(verts) - len(mesh.vertices)
+    f = mesh.faces
+    mesh.update_faces(~((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])))
     return mesh
 
 

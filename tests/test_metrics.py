@@ -374,6 +374,14 @@ def test_mesh_quality_sphere_boxes_open_box():
     assert q2["n_empty"] == 1 and q2["components"] == [1, 0] and q2["watertight"] == 50.0
 
 
+def _grid_cube_field(R: int = 40) -> np.ndarray:
+    """A cube's distance field with values on a 1/(2R) lattice: the level 0 is hit on grid points."""
+    g = (np.arange(R) - (R - 1) / 2.0) / R
+    x, y, z = np.meshgrid(g, g, g, indexing="ij")
+    field = np.maximum(np.abs(x), np.maximum(np.abs(y), np.abs(z))) - 10.5 / R
+    return (np.round(field * R * 2) / (R * 2)).astype(np.float32)
+
+
 def test_collapsed_faces_of_marching_cubes_are_not_components():
     """Where a field equals the level on a grid point, marching cubes puts two corners of a triangle on
     that point; merged, the face is a segment. Such faces used to count as a component each (a 256³
@@ -381,28 +389,36 @@ def test_collapsed_faces_of_marching_cubes_are_not_components():
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from spodify.encoder.decode import field_to_mesh
+    from skimage.measure import marching_cubes
 
-    R = 40
-    g = (np.arange(R) - (R - 1) / 2.0) / R
-    x, y, z = np.meshgrid(g, g, g, indexing="ij")
-    field = np.maximum(np.abs(x), np.maximum(np.abs(y), np.abs(z))) - 10.5 / R  # a cube; its faces on grid planes
-    field = np.round(field * R * 2) / (R * 2)  # values on a 1/(2R) lattice: the level is hit on grid points
-    mesh = field_to_mesh(field.astype(np.float32), 0.0)
+    verts, faces, _, _ = marching_cubes(_grid_cube_field(), level=0.0)
+    mesh = trimesh.Trimesh(verts, faces, process=True)  # as any tool would mesh it (our decoder drops them)
     f = np.asarray(mesh.faces)
     collapsed = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
     assert collapsed.any(), "the field must make collapsed faces for this test to mean anything"
     adj = np.asarray(mesh.face_adjacency)
     n_old, _ = connected_components(coo_matrix((np.ones(len(adj)), (adj[:, 0], adj[:, 1])), shape=(len(f), len(f))))
-    assert n_old > 1  # the old count: the collapsed faces as pieces of their own
+    assert n_old > 1 and not mesh.is_watertight  # the old count: the collapsed faces as pieces of their own
     st = mesh_components(mesh)
-    assert st["n_components"] == 1 and st["n_floaters"] == 0
+    assert st["n_components"] == 1 and st["n_floaters"] == 0 and st["watertight"]
     # one collapsed face on a closed sphere: still one watertight piece
     sphere = trimesh.creation.icosphere(subdivisions=2)
     a, b = sphere.faces[0][:2]
     spiked = trimesh.Trimesh(sphere.vertices, np.vstack([sphere.faces, [[a, a, b]]]), process=False)
     assert mesh_components(spiked)["n_components"] == 1 and mesh_components(spiked)["watertight"]
     assert mesh_quality([spiked])["single_component"] == 100.0
+
+
+def test_the_decoder_drops_collapsed_faces():
+    """Decoded meshes carry no collapsed faces: written to a file, they read as one closed surface in
+    any tool (trimesh's own `is_watertight` and component count, without our metric's clean-up)."""
+    from spodify.encoder.decode import field_to_mesh
+
+    mesh = field_to_mesh(_grid_cube_field(), 0.0)
+    f = np.asarray(mesh.faces)
+    assert not ((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])).any()
+    assert mesh.is_watertight and len(mesh.split(only_watertight=False)) == 1
+    assert mesh.area == pytest.approx(6 * (21 / 40) ** 2, rel=0.05)  # the cube's surface, nothing lost
 
 
 def test_an_empty_decode_counts_against_the_single_component_share():

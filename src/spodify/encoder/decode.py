@@ -47,7 +47,7 @@ def surface_box(field: np.ndarray, level: float, margin: int = 1) -> tuple[slice
 
 
 def mesh_from_marching_cubes(verts: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
-    """`trimesh.Trimesh(verts, faces, process=True)`, the same mesh at a fraction of the cost.
+    """`trimesh.Trimesh(verts, faces, process=True)` less the faces the merge collapsed, at a fraction of the cost.
 
     process=True drops non-finite values, then merges vertices whose coordinates round to the
     same multiple of 10^-digits (trimesh.tol.merge), keeping the first of each in order and
@@ -58,13 +58,17 @@ def mesh_from_marching_cubes(verts: np.ndarray, faces: np.ndarray) -> trimesh.Tr
     hashes collide, exactly (first occurrence kept, order kept), instead of trimesh's
     unique-rows pass over every row (~0.1 s). Non-finite or unreferenced vertices go the
     trimesh way. tests/test_decode.py checks the result against process=True.
+
+    A face with two corners on one grid point becomes, merged, a segment (a, a, b): no area, and
+    its edge (a, b) used three times, so the mesh would read as open and, to a component count,
+    as one more piece. Those faces are dropped (`drop_collapsed_faces`): the surface is the same.
     """
     if not (len(verts) and np.isfinite(verts).all()):
-        return trimesh.Trimesh(vertices=verts, faces=faces, process=True)
+        return drop_collapsed_faces(trimesh.Trimesh(vertices=verts, faces=faces, process=True))
     referenced = np.zeros(len(verts), dtype=bool)
     referenced[faces] = True
     if not referenced.all():
-        return trimesh.Trimesh(vertices=verts, faces=faces, process=True)
+        return drop_collapsed_faces(trimesh.Trimesh(vertices=verts, faces=faces, process=True))
     rows = (verts * 10.0 ** trimesh.util.decimal_to_digits(trimesh.tol.merge)).round().astype(np.int64)
     keys = rows[:, 0] * np.int64(73856093) ^ rows[:, 1] * np.int64(19349663) ^ rows[:, 2] * np.int64(83492791)
     order = np.argsort(keys)
@@ -78,6 +82,15 @@ def mesh_from_marching_cubes(verts: np.ndarray, faces: np.ndarray) -> trimesh.Tr
         verts, faces = verts[keep], (np.cumsum(keep) - 1)[rep][faces]
     mesh = trimesh.Trimesh(vertices=verts, faces=faces, process=False)
     mesh.metadata["processed"] = True
+    return drop_collapsed_faces(mesh)
+
+
+def drop_collapsed_faces(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The mesh without faces that name one vertex twice (in place; returns it)."""
+    f = np.asarray(mesh.faces)
+    collapsed = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    if collapsed.any():
+        mesh.update_faces(~collapsed)
     return mesh
 
 
