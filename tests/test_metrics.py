@@ -388,7 +388,6 @@ def test_collapsed_faces_of_marching_cubes_are_not_components():
     chair read as 13 pieces); a closed surface with them is one watertight piece."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
-
     from skimage.measure import marching_cubes
 
     verts, faces, _, _ = marching_cubes(_grid_cube_field(), level=0.0)
