@@ -21,7 +21,7 @@ from spodify.validation import training_candidates
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 EXPERIMENTS = ["ablation_d", "ablation_loss", "ablation_limiter", "[ablation_d,cpu_schedule]",
-               "[ablation_loss,cpu_schedule]", "[ablation_limiter,cpu_schedule]", "multi_category"]
+               "[ablation_loss,cpu_schedule]", "[ablation_limiter,cpu_schedule]", "multi_category", "chairs128"]
 
 
 def _compose(*overrides: str):
@@ -90,6 +90,14 @@ def test_multi_category_is_the_measured_recipe():
     assert cfg.data.source == "multi" and list(cfg.data.families) == ["chairs", "airplanes", "tables"]
     assert cfg.conditioning.enabled is None and cfg.conditioning.guidance == "auto"  # auto: conditional for data=multi
     assert (cfg.guide.weight, cfg.batch_size, cfg.trainer.max_steps, cfg.scheduler.decay_steps) == (2.0, 256, 6000, 2000)
+
+
+def test_chairs128_is_the_measured_recipe():
+    """docs/results.md's 128³ run: R = 128, k = 8, n = 4000 fit chairs, d = 512, the default data and recipe otherwise."""
+    cfg = _compose("experiment=chairs128")
+    assert (cfg.encoder.resolution, cfg.encoder.tanh_scale, cfg.data.select_n, cfg.d) == (128, 8.0, 4000, 512)
+    assert cfg.data.num_shapes == _compose().data.num_shapes and cfg.data.select == "random"
+    assert fit_rank_bound(cfg.data, cfg.encoder) >= 1000
 
 
 def test_ablation_d_is_the_paper_sweep():
