@@ -76,13 +76,13 @@ def _reference_mesh(field, level):
     from skimage.measure import marching_cubes
     from trimesh import Trimesh
 
+    from spodify.data.meshio import drop_collapsed_faces
+
     R = field.shape[0]
     verts, faces, _, _ = marching_cubes(field, level=level, spacing=(1.0 / R,) * 3, gradient_direction="descent")
     mesh = Trimesh(vertices=verts + (0.5 / R - 0.5), faces=faces, process=True)
     mesh.metadata["merged"] = len(verts) - len(mesh.vertices)
-    f = mesh.faces
-    mesh.update_faces(~((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])))
-    return mesh
+    return drop_collapsed_faces(mesh)
 
 
 def test_marching_cubes_on_the_surface_box_gives_the_whole_grid_mesh(decoded_chairs, monkeypatch):

@@ -133,8 +133,7 @@ def test_decoded_meshes_are_decode_features_meshes(tmp_path):
         if w is not None:
             assert np.array_equal(g.vertices, w.vertices) and np.array_equal(g.faces, w.faces)
     one = lazy[5]  # one row alone (a picture): the same surface up to the GEMM's rounding
-    if want[5] is not None:
-        assert len(one.faces) > 0 and abs(one.area - want[5].area) < 1e-3 * want[5].area
+    assert want[5] is not None and len(one.faces) > 0 and abs(one.area - want[5].area) < 1e-3 * want[5].area
 
 
 def test_decoded_sets_share_one_decoder(tmp_path):

@@ -13,6 +13,7 @@ import torch
 import trimesh
 from scipy.spatial.distance import cdist
 
+from spodify.data.meshio import collapsed_faces
 from spodify.metrics import (
     chamfer_distance,
     generation_metrics,
@@ -393,8 +394,7 @@ def test_collapsed_faces_of_marching_cubes_are_not_components():
     verts, faces, _, _ = marching_cubes(_grid_cube_field(), level=0.0)
     mesh = trimesh.Trimesh(verts, faces, process=True)  # as any tool would mesh it (our decoder drops them)
     f = np.asarray(mesh.faces)
-    collapsed = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
-    assert collapsed.any(), "the field must make collapsed faces for this test to mean anything"
+    assert collapsed_faces(f).any(), "the field must make collapsed faces for this test to mean anything"
     adj = np.asarray(mesh.face_adjacency)
     n_old, _ = connected_components(coo_matrix((np.ones(len(adj)), (adj[:, 0], adj[:, 1])), shape=(len(f), len(f))))
     assert n_old > 1 and not mesh.is_watertight  # the old count: the collapsed faces as pieces of their own
@@ -414,8 +414,7 @@ def test_the_decoder_drops_collapsed_faces():
     from spodify.encoder.decode import field_to_mesh
 
     mesh = field_to_mesh(_grid_cube_field(), 0.0)
-    f = np.asarray(mesh.faces)
-    assert not ((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])).any()
+    assert not collapsed_faces(mesh.faces).any()
     assert mesh.is_watertight and len(mesh.split(only_watertight=False)) == 1
     assert mesh.area == pytest.approx(6 * (21 / 40) ** 2, rel=0.05)  # the cube's surface, nothing lost
 

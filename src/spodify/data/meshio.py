@@ -84,3 +84,19 @@ def save_mesh(mesh: trimesh.Trimesh, path: str | Path) -> Path:
     with atomic_path(path, path.suffix) as tmp:
         mesh.export(tmp, file_type=path.suffix.lstrip(".").lower())
     return path
+
+
+def collapsed_faces(faces: np.ndarray) -> np.ndarray:
+    """(F,) bool: the faces (F, 3) that name one vertex twice — after a vertex merge, a segment with no
+    area (marching cubes makes them where the field equals the level on a grid point)."""
+    f = np.asarray(faces)
+    return (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+
+
+def drop_collapsed_faces(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The mesh without its `collapsed_faces` (in place; returns it): the same surface, and an edge count
+    and component count that see it as it is."""
+    collapsed = collapsed_faces(mesh.faces)
+    if collapsed.any():
+        mesh.update_faces(~collapsed)
+    return mesh

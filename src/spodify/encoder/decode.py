@@ -20,6 +20,7 @@ import trimesh
 from skimage.measure import marching_cubes
 from tqdm.auto import tqdm
 
+from spodify.data.meshio import drop_collapsed_faces
 from spodify.encoder.artifact import SpectralArtifact
 from spodify.encoder.limiter import surface_level
 from spodify.encoder.wavelet import LowpassIDWT, idwt_lowpass
@@ -83,15 +84,6 @@ def mesh_from_marching_cubes(verts: np.ndarray, faces: np.ndarray) -> trimesh.Tr
     mesh = trimesh.Trimesh(vertices=verts, faces=faces, process=False)
     mesh.metadata["processed"] = True
     return drop_collapsed_faces(mesh)
-
-
-def drop_collapsed_faces(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """The mesh without faces that name one vertex twice (in place; returns it)."""
-    f = np.asarray(mesh.faces)
-    collapsed = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
-    if collapsed.any():
-        mesh.update_faces(~collapsed)
-    return mesh
 
 
 def crop_to_surface(field: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray] | None:

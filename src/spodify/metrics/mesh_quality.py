@@ -27,6 +27,8 @@ import trimesh
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from spodify.data.meshio import drop_collapsed_faces
+
 __all__ = ["mesh_quality", "mesh_quality_row", "quality_summary", "mesh_components"]
 
 
@@ -42,11 +44,7 @@ def mesh_components(mesh: trimesh.Trimesh, floater_fraction: float = 0.01) -> di
         volumes or areas, largest first), ``size_kind`` (``"volume"`` or ``"area"``),
         ``closed`` ((C,) bool per component, same order), ``n_floaters`` (int).
     """
-    m = trimesh.Trimesh(vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces), process=True)
-    f = np.asarray(m.faces)
-    collapsed = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
-    if collapsed.any():  # corners merged into one point: a segment, no surface (marching cubes at a grid point on the level)
-        m = trimesh.Trimesh(vertices=m.vertices, faces=f[~collapsed], process=False)
+    m = drop_collapsed_faces(trimesh.Trimesh(vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces), process=True))
     nf = len(m.faces)
     if nf == 0:
         return {"n_components": 0, "watertight": False, "sizes": np.zeros(0), "size_kind": "area",
@@ -117,11 +115,6 @@ def quality_summary(rows: Sequence[tuple[int, bool, int, bool]]) -> dict[str, An
     }
 
 
-def _check_fraction(floater_fraction: float) -> None:
-    if not 0.0 <= floater_fraction < 1.0:
-        raise ValueError("floater_fraction must be in [0, 1)")
-
-
 def mesh_quality(meshes: Iterable[trimesh.Trimesh | None], floater_fraction: float = 0.01) -> dict[str, Any]:
     """Quality summary over meshes, read one at a time (a lazy sequence never holds them all).
 
@@ -136,5 +129,6 @@ def mesh_quality(meshes: Iterable[trimesh.Trimesh | None], floater_fraction: flo
         ``components`` (list[int]), ``is_watertight`` (list[bool]), ``floaters``
         (list[int], floater count per mesh).
     """
-    _check_fraction(floater_fraction)
+    if not 0.0 <= floater_fraction < 1.0:
+        raise ValueError("floater_fraction must be in [0, 1)")
     return quality_summary([mesh_quality_row(m, floater_fraction) for m in meshes])
