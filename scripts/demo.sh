@@ -14,9 +14,12 @@ N=${DEMO_SHAPES:-3000}
 STEPS=${DEMO_STEPS:-4000}
 BATCH=${DEMO_BATCH:-256}
 REFS=${DEMO_REFERENCES:-200}
-COMMON="data.num_shapes=$N encoder.pictures=${DEMO_PICTURES:-false} paths.cache_dir=${DEMO_CACHE:-.cache}"   # data=chairs: 10 % validation, 10 % test, basis on min(1000, rest)
+# At 64³ with k = 1 and a basis of 1000 (experiment=chairs64, the default before issue 24): the 128³
+# default encodes 8× the voxels and would not fit ten minutes; DEMO_RESOLUTION=128 DEMO_K=8 DEMO_FIT=4000 is it.
+COMMON="data.num_shapes=$N encoder.resolution=${DEMO_RESOLUTION:-64} encoder.tanh_scale=${DEMO_K:-1} data.select_n_max=${DEMO_FIT:-1000}"
+COMMON="$COMMON encoder.pictures=${DEMO_PICTURES:-false} paths.cache_dir=${DEMO_CACHE:-.cache}"   # data=chairs: 10 % validation, 10 % test, basis on min(1000, rest)
 
-echo "== 1/4 prepare + reconstruct: $N procedural chairs at 64³ → spectral basis; 2 shapes per split rebuilt from d=512 features"
+echo "== 1/4 prepare + reconstruct: $N procedural chairs at ${DEMO_RESOLUTION:-64}³ → spectral basis; 2 shapes per split rebuilt from d=512 features"
 $PY generate.py mode=reconstruct $COMMON d=512 max_shapes=2 n_points=10000 out_dir=$OUT/reconstruct
 
 echo "== 2/4 train: EDM on d=512 spectral features of every training chair, $STEPS steps of $BATCH rows (guide beside it)"

@@ -66,6 +66,14 @@ def test_every_field_changes_the_artifact_key_or_is_declared_irrelevant(group, s
     assert missed == [], f"{missed}: neither in the artifact key nor in ARTIFACT_KEY_IGNORES (spodify/pipeline/prepare.py)"
 
 
+def test_select_n_max_keys_by_the_count_it_resolves_to():
+    """select_n=null with a cap: the artifact is that of the number it resolves to (2 candidates here)."""
+    enc = EncoderConfig()
+    auto = lambda cap: _dir(DataConfig(select="random", select_n=None, select_n_max=cap), enc)  # noqa: E731
+    assert auto(1) == _dir(DataConfig(select="random", select_n=1), enc) != auto(2)
+    assert auto(2) == auto(4000) == _dir(DataConfig(select="random", select_n=2), enc)
+
+
 def test_the_declared_irrelevant_fields_exist():
     names = {f"data.{f.name}" for f in dataclasses.fields(DataConfig)} | {f"encoder.{f.name}" for f in dataclasses.fields(EncoderConfig)}
     assert set(ARTIFACT_KEY_IGNORES) <= names, set(ARTIFACT_KEY_IGNORES) - names

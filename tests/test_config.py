@@ -11,7 +11,7 @@ import trimesh
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from spodify.config import EvaluateConfig, TrainerConfig, check_group_overrides
+from spodify.config import DEFAULT_SELECT_N, DataConfig, EvaluateConfig, TrainerConfig, check_group_overrides
 from spodify.data.sources import list_sources
 from spodify.entry import register_configs
 from spodify.pipeline.prepare import fit_rank_bound
@@ -84,7 +84,7 @@ def test_the_composed_defaults_are_the_schemas():
 def test_default_data_trains_on_every_training_shape_and_paper_data_on_the_fit_rows():
     default = _compose("train")
     assert (default.data.num_shapes, default.data.select, default.data.select_n, default.train_rows) == (10000, "random", None, "all")
-    assert fit_rank_bound(default.data, default.encoder) == 1000  # the basis stays the paper's n = 1000
+    assert fit_rank_bound(default.data, default.encoder) == 1000  # 4000 fit rows, the rank capped at encoder.max_rank
     paper = _compose("train", "experiment=paper_data")
     assert (paper.data.num_shapes, paper.data.select, paper.train_rows) == (1000, "all", "fit")
     assert fit_rank_bound(paper.data, paper.encoder) == 800  # 100 validation + 100 test references held out
@@ -93,9 +93,11 @@ def test_default_data_trains_on_every_training_shape_and_paper_data_on_the_fit_r
 def test_data_airplanes_and_encoder_paper_compose():
     cfg = _compose("train", "data=airplanes", "encoder=paper")
     assert (cfg.data.source, cfg.data.family, cfg.data.name) == ("procedural", "airplanes", "airplanes")
-    assert cfg.encoder.resolution == 256  # the paper's R; the rest is the default encoder
+    assert (cfg.encoder.resolution, cfg.encoder.tanh_scale) == (256, 1.0)  # the paper's R and k; the rest is the default encoder
     default = _compose("train").encoder
-    assert {k: v for k, v in cfg.encoder.items() if k != "resolution"} == {k: v for k, v in default.items() if k != "resolution"}
+    paper_keys = ("resolution", "tanh_scale")
+    assert {k: v for k, v in cfg.encoder.items() if k not in paper_keys} == {k: v for k, v in default.items() if k not in paper_keys}
+    assert cfg.data.select_n_max == DEFAULT_SELECT_N == DataConfig().select_n_max  # at most the paper's n = 1000 fit rows
     validate_config(cfg, "train")
     assert [s.id for s in list_sources(_compose("train", "data=airplanes", "data.num_shapes=3").data)] == [
         "airplanes_00000", "airplanes_00001", "airplanes_00002"]
@@ -155,7 +157,8 @@ BAD_TRAIN = [
                              "data.validation_fraction=0.1 and data.test_fraction=0.1 hold out 12, the basis is fitted on the rest "
                              "(encoder.max_rank=1000). Choose d <= 52, or set data.num_shapes >= 640."),
     (["d=600", "data.select_n=500"], "Choose d <= 500, or raise data.select_n to >= 600."),
-    (["d=1200", "encoder.max_rank=2000"], "set data.select_n >= 1200 (null selects at most 1000)"),
+    (["d=1200", "encoder.max_rank=2000", "data.select_n_max=1000"], "set data.select_n >= 1200 (null selects at most data.select_n_max=1000)"),
+    (["data.select_n_max=0"], "data.select_n_max"),
     (["d=1200"], "Choose d <= 1000, or raise encoder.max_rank to >= 1200."),
     (["data=folder", "data.root=/nowhere", "d=1200"], "d=1200 exceeds encoder.max_rank=1000"),
     (["data.num_shapes=3", "data.validation_fraction=0.5", "data.test_fraction=0.4", "d=1"],

@@ -57,13 +57,14 @@ def test_encode_decode_round_trip_for_every_limiter(limiter):
 
 @pytest.fixture(scope="module")
 def decoded_chairs():
-    """Six procedural chairs encoded at 64³ (default encoder) and decoded to limited fields."""
+    """Six procedural chairs encoded at 64³ with k = 1 (experiment=chairs64's encoder: its fields have
+    voxels exactly at the level, which the merge test needs) and decoded to limited fields."""
     from spodify.config import EncoderConfig
     from spodify.data.procedural import generate_shape
     from spodify.encoder.encode import encode_mesh, encoder_settings
     from spodify.encoder.wavelet import LowpassIDWT, lowpass_shape
 
-    settings = encoder_settings(EncoderConfig(resolution=64))
+    settings = encoder_settings(EncoderConfig(resolution=64, tanh_scale=1.0))
     c = lowpass_shape(64, settings["wavelet"], settings["wavelet_mode"])
     rows = np.stack([encode_mesh(generate_shape("chairs", i, 0), settings)[0] for i in range(6)])
     fields = LowpassIDWT(64, settings["wavelet"], settings["wavelet_mode"])(torch.from_numpy(rows).float().view(-1, *c))

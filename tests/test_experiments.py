@@ -21,7 +21,7 @@ from spodify.validation import training_candidates
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 EXPERIMENTS = ["ablation_d", "ablation_loss", "ablation_limiter", "[ablation_d,cpu_schedule]",
-               "[ablation_loss,cpu_schedule]", "[ablation_limiter,cpu_schedule]", "multi_category", "chairs128"]
+               "[ablation_loss,cpu_schedule]", "[ablation_limiter,cpu_schedule]", "multi_category", "chairs64"]
 
 
 def _compose(*overrides: str):
@@ -92,12 +92,30 @@ def test_multi_category_is_the_measured_recipe():
     assert (cfg.guide.weight, cfg.batch_size, cfg.trainer.max_steps, cfg.scheduler.decay_steps) == (2.0, 256, 6000, 2000)
 
 
-def test_chairs128_is_the_measured_recipe():
-    """docs/results.md's 128³ run: R = 128, k = 8, n = 4000 fit chairs, d = 512, the default data and recipe otherwise."""
-    cfg = _compose("experiment=chairs128")
-    assert (cfg.encoder.resolution, cfg.encoder.tanh_scale, cfg.data.select_n, cfg.d) == (128, 8.0, 4000, 512)
-    assert cfg.data.num_shapes == _compose().data.num_shapes and cfg.data.select == "random"
-    assert fit_rank_bound(cfg.data, cfg.encoder) >= 1000
+def test_default_is_the_measured_128_recipe():
+    """docs/results.md's default: R = 128, k = 8, n = 4000 of the 8000 training chairs, d = 512;
+    experiment=chairs64 is the previous default (R = 64, k = 1, n = 1000), the recipe otherwise the same."""
+    cfg = _compose()
+    assert (cfg.encoder.resolution, cfg.encoder.tanh_scale, cfg.d) == (128, 8.0, 512)
+    assert (cfg.data.num_shapes, cfg.data.select, cfg.data.select_n, cfg.data.select_n_max) == (10000, "random", None, 4000)
+    assert fit_rank_bound(cfg.data, cfg.encoder) == 1000  # the rank cap: d <= 1000, n = 4000 rows fit it
+    old = _compose("experiment=chairs64")
+    assert (old.encoder.resolution, old.encoder.tanh_scale, old.data.select_n_max, old.d) == (64, 1.0, 1000, 512)
+    assert {k: v for k, v in old.items() if k not in ("encoder", "data", "hydra")} == {
+        k: v for k, v in cfg.items() if k not in ("encoder", "data", "hydra")}
+    paper = _compose("encoder=paper")
+    assert (paper.encoder.resolution, paper.encoder.tanh_scale, paper.data.select_n_max) == (256, 1.0, 1000)
+
+
+@pytest.mark.parametrize("num_shapes,expected", [(10000, 4000), (3000, 2400), (100, 80)])
+def test_select_n_null_follows_num_shapes_up_to_the_cap(num_shapes, expected):
+    """select_n=null picks min(select_n_max, every training candidate): a smaller data set still runs."""
+    from spodify.validation import fit_count
+
+    cfg = _compose(f"data.num_shapes={num_shapes}")
+    assert fit_count(cfg.data, training_candidates(num_shapes, 0.1, 0.1)) == expected
+    paper = _compose("encoder=paper", f"data.num_shapes={num_shapes}")
+    assert fit_count(paper.data, training_candidates(num_shapes, 0.1, 0.1)) == min(1000, expected)
 
 
 def test_ablation_d_is_the_paper_sweep():

@@ -11,4 +11,5 @@ source: procedural
 family: chairs
 num_shapes: 10000
 select: random
-select_n: null   # min(1000, every training candidate): follows data.num_shapes (DataConfig)
+select_n: null       # min(select_n_max, every training candidate): follows data.num_shapes (DataConfig)
+select_n_max: 4000   # 4000 fit rows (the rest projected): the 128³ oracle keeps 84 % of 200 validation chairs whole at d = 512, 1000 fit rows 76 % (docs/encoder.md)

@@ -6,8 +6,12 @@
 # the validation shapes, where w = 4 (the single-category choice) over-guides the class-conditional
 # model (1-NNA 77 / 82 / 85.5 against 68.5 / 81.5 / 72.9 at w = 2) and classifier-free guidance
 # helps no category (generate.py guidance_mode=cfg still offers it).
+# Measured at 64³ with k = 1 (the default then), so pinned there; at the 128³ default untried.
 defaults:
   - override /data: multi
+encoder:
+  resolution: 64
+  tanh_scale: 1.0
 batch_size: 256
 optim:
   lr: 2.0e-3

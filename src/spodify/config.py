@@ -46,9 +46,12 @@ class DataConfig:
       first (spodify.pipeline.prepare.split_ids)
     select: which of the remaining (training) shapes fit the basis: all | random | cluster;
       the rest of them are the projected split
-    select_n: how many to select for random / cluster; null: min(DEFAULT_SELECT_N = 1000, the
-      paper's n, every training candidate), so a preset follows data.num_shapes; a number larger
-      than the candidates fails at start-up (`validate_config`)
+    select_n: how many to select for random / cluster; null: min(select_n_max, every training
+      candidate), so a preset follows data.num_shapes; a number larger than the candidates fails at
+      start-up (`validate_config`)
+    select_n_max: the cap of select_n=null: DEFAULT_SELECT_N = 1000 (the paper's n); the embedded
+      chairs (conf/data/chairs.yaml) use 4000, where the 128³ oracle keeps chairs whole
+      (docs/encoder.md, "More fit rows")
     select_points, select_eigenpairs, select_bandwidth: select=cluster's points per shape P, the
       diffusion map's eigenpairs k, and its kernel bandwidth ε (a number, "knn" or "median");
       the defaults are spodify.selection's (tests/test_cache_keys.py holds them equal)
@@ -69,6 +72,7 @@ class DataConfig:
     test_fraction: float = 0.1
     select: str = "all"
     select_n: Optional[int] = None
+    select_n_max: int = 1000  # DEFAULT_SELECT_N (defined below; tests/test_config.py holds them equal)
     select_quota: str = "proportional"
     select_points: int = 2048
     select_eigenpairs: int = 64
@@ -106,10 +110,10 @@ class EncoderConfig:
       again unless their full row is in the store (docs/encoder.md, "Storage")
     """
 
-    resolution: int = 64
+    resolution: int = 128  # docs/encoder.md: the oracle's chairs whole at 128³, k = 8; the paper's 256: encoder=paper
     pad: float = 0.05
     limiter: str = "tanh"
-    tanh_scale: float = 1.0
+    tanh_scale: float = 8.0  # k; the paper's eq. 2 writes k = 1 (encoder=paper), nearly affine over the cube
     clip_value: float = 0.1
     wavelet: str = "coif1"
     wavelet_mode: str = "symmetric"
@@ -509,7 +513,7 @@ POINTCLOUD_NORMALIZATIONS = ("unit_cube", "unit_sphere")  # evaluate.py normaliz
 EVALUATE_SPLITS = ("test", "validation")  # evaluate.py split=…: the artifact's reference splits
 EMD_METHODS = ("auction", "exact", "sinkhorn")  # spodify.metrics.pairwise_emd
 MIN_RESOLUTION = 8  # below this the one-level low-pass block is a handful of voxels
-DEFAULT_SELECT_N = 1000  # data.select_n=null with select=random|cluster: the paper's n (or every candidate, if fewer)
+DEFAULT_SELECT_N = 1000  # DataConfig.select_n_max's default: data.select_n=null selects min(this, every candidate), the paper's n
 
 
 __all__ = [

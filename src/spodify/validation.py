@@ -81,12 +81,17 @@ def known_num_shapes(data: Any) -> Optional[int]:
 
 def fit_count(data: Any, n_candidates: int) -> int:
     """How many of `n_candidates` training candidates fit the basis: all of them (select=all),
-    data.select_n (random | cluster), or with select_n null min(DEFAULT_SELECT_N, n_candidates).
+    data.select_n (random | cluster), or with select_n null min(data.select_n_max, n_candidates).
     An explicit select_n is returned as given, even above n_candidates (validate_config says so)."""
     if cfg_value(data, "select", "all") == "all":
         return int(n_candidates)
     n = cfg_value(data, "select_n")
-    return min(DEFAULT_SELECT_N, int(n_candidates)) if n is None else int(n)
+    return min(select_n_cap(data), int(n_candidates)) if n is None else int(n)
+
+
+def select_n_cap(data: Any) -> int:
+    """data.select_n_max: how many fit rows select_n=null selects at most (DEFAULT_SELECT_N when unset)."""
+    return int(cfg_value(data, "select_n_max", DEFAULT_SELECT_N))
 
 
 def select_n_problem(data: Any, n_shapes: int) -> Optional[str]:
@@ -101,7 +106,7 @@ def select_n_problem(data: Any, n_shapes: int) -> Optional[str]:
     return (
         f"data.select_n={n} exceeds the {n_cand} training candidates ({n_shapes} shapes, "
         f"{_held_out_words(vf, tf, n_shapes - n_cand)}): set data.select_n <= {n_cand}, or data.select_n=null "
-        f"(min({DEFAULT_SELECT_N}, every candidate)), or raise data.num_shapes"
+        f"(min(data.select_n_max={select_n_cap(data)}, every candidate)), or raise data.num_shapes"
     )
 
 
@@ -124,8 +129,8 @@ def d_fit_problem(d: int, data: Any, encoder: Any, n_shapes: int) -> Optional[st
         fix = f"raise encoder.max_rank to >= {d}"
     elif select != "all" and select_n is not None and int(select_n) < d:
         fix = f"raise data.select_n to >= {d}"
-    elif select != "all" and select_n is None and d > DEFAULT_SELECT_N:
-        fix = f"set data.select_n >= {d} (null selects at most {DEFAULT_SELECT_N})"
+    elif select != "all" and select_n is None and d > select_n_cap(data):
+        fix = f"set data.select_n >= {d} (null selects at most data.select_n_max={select_n_cap(data)})"
     elif cfg_value(data, "source") == "procedural":
         need = d
         while training_candidates(need, vf, tf) < d:
@@ -227,6 +232,8 @@ def _check_data(c: _Checks) -> None:
     c.choice("data.select", SELECT_MODES)
     if cfg_value(c.cfg, "data.select") in ("random", "cluster"):
         c.number("data.select_n", 1, optional=True, integer=True)
+        if c.has("data.select_n_max"):
+            c.number("data.select_n_max", 1, integer=True)
     c.number("data.select_points", 1, integer=True)
     c.number("data.select_eigenpairs", 1, integer=True)
     bw = cfg_value(c.cfg, "data.select_bandwidth") if c.has("data.select_bandwidth") else "knn"
@@ -271,6 +278,9 @@ def _valid_num_shapes(c: _Checks) -> Optional[int]:
     ):
         return None
     if sel_n is not None and not (_is_number(sel_n) and float(sel_n).is_integer() and sel_n >= 1):
+        return None
+    cap = cfg_value(data, "select_n_max", DEFAULT_SELECT_N)
+    if not (_is_number(cap) and float(cap).is_integer() and cap >= 1):
         return None
     return known_num_shapes(data)
 

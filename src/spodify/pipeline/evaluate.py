@@ -305,8 +305,8 @@ def evaluate_folders(cfg: EvaluateConfig) -> dict[str, Any]:
 
 
 _ABSENT = object()
-KEY_SETTINGS = ("data.name", "data.num_shapes", "data.validation_fraction", "data.test_fraction", "data.select", "data.select_n", "encoder.resolution",
-                "encoder.limiter", "d", "train_rows", "batch_size", "trainer.max_steps", "model.width", "model.depth",
+KEY_SETTINGS = ("data.name", "data.num_shapes", "data.validation_fraction", "data.test_fraction", "data.select", "data.select_n", "data.select_n_max",
+                "encoder.resolution", "encoder.tanh_scale", "encoder.limiter", "d", "train_rows", "batch_size", "trainer.max_steps", "model.width", "model.depth",
                 "guide.enabled", "guide.weight", "ema.gamma", "loss.lambda", "sampler.num_steps", "seed")
 
 

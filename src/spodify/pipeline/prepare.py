@@ -500,7 +500,7 @@ def select_fit_ids(candidates: list[str], data_cfg, store: CoefficientStore, key
     cats = list(dict.fromkeys(category_of[c] for c in candidates)) if category_of else []
     if len(cats) > 1 and quota_rule != "none":
         return _select_per_category(candidates, data_cfg, store, keys, art_dir, category_of, cats, quota_rule)
-    n = fit_count(data_cfg, len(candidates))  # select_n, or with null min(DEFAULT_SELECT_N, every candidate)
+    n = fit_count(data_cfg, len(candidates))  # select_n, or with null min(data.select_n_max, every candidate)
     if not 1 <= n <= len(candidates):
         raise ValueError(f"data.select={mode} needs 1 <= data.select_n <= {len(candidates)} (got {data_cfg.select_n})")
     if mode == "random":
@@ -919,6 +919,7 @@ ARTIFACT_KEY_IGNORES = {
     "data.max_shapes": "chooses the shapes: their row keys are in the key",
     "data.families": "chooses the shapes: their row keys are in the key (and with several categories their labels)",
     "data.roots": "chooses the shapes: their row keys are in the key (and with several categories their labels)",
+    "data.select_n_max": "caps select_n=null only: the resolved fit count is in the key (a cap above the candidates changes nothing)",
     "data.select_quota": "in the key with several categories (labels given), where it shares the fit rows; irrelevant with one",
     "data.validation_fraction": "splits the shapes: the keys of each split are in the key",
     "data.test_fraction": "splits the shapes: the keys of each split are in the key",
