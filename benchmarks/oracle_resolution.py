@@ -19,6 +19,10 @@ and per (R, k) the encode seconds per chair (wall, `--workers` processes) and th
 
     python benchmarks/oracle_resolution.py --resolutions 64 128 256 --k 1 8 --d 256 512 1000
     python benchmarks/oracle_resolution.py --resolutions 32 --k 1 --d 8 16 --num-shapes 60 --select-n 30 --max-shapes 4   # smoke
+
+`--artifacts DIR …` scores existing artifacts instead of building them (R, k and n read from each
+one's meta.json), e.g. the default's and the paper setting's over the same 10 000 chairs: their
+validation chairs are the same ids, so the rows are paired.
 """
 
 from __future__ import annotations
@@ -50,6 +54,17 @@ def build(resolution: int, k: float, num_shapes: int, select_n: int, max_rank: i
     t0 = time.perf_counter()
     art = SpectralArtifact.load(prepare_artifact(data, enc, cache))
     return art, time.perf_counter() - t0, row_seconds(enc, cache)
+
+
+def existing(path: str, cache: str):
+    """An artifact built elsewhere (train.py): the artifact, 0 s of preparation, its store's seconds per row."""
+    from spodify.config import EncoderConfig
+    from spodify.encoder.artifact import SpectralArtifact
+
+    art = SpectralArtifact.load(Path(path))
+    enc_meta = art.meta["encoder"]
+    enc = EncoderConfig(**{k: v for k, v in enc_meta.items() if k in EncoderConfig.__dataclass_fields__})
+    return art, 0.0, row_seconds(enc, cache)
 
 
 def row_seconds(enc, cache: str) -> float:
@@ -133,12 +148,24 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=".cache")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="benchmarks/results/oracle_resolution.json")
+    ap.add_argument(
+        "--artifacts", nargs="*", default=[], help="existing artifact directories to score instead of building"
+    )
     a = ap.parse_args(argv)
     results = []
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    for R, k, n in [(R, k, n) for R in a.resolutions for k in a.k for n in a.select_n]:
-        art, prep_s, per_row = build(R, k, a.num_shapes, n, max(a.d), a.cache, a.workers)
+    jobs = [("artifact", p) for p in a.artifacts] or [
+        ("build", j) for j in ((R, k, n) for R in a.resolutions for k in a.k for n in a.select_n)
+    ]
+    for kind, job in jobs:
+        if kind == "build":
+            R, k, n = job
+            art, prep_s, per_row = build(R, k, a.num_shapes, n, max(a.d), a.cache, a.workers)
+        else:
+            art, prep_s, per_row = existing(job, a.cache)
+            enc_meta = art.meta["encoder"]
+            R, k, n = int(enc_meta["resolution"]), float(enc_meta["tanh_scale"]), int(art.meta["num_fit"])
         m = art.num_coefficients
         base = {"R": R, "k": k, "n": n, "m": m, "rank": art.rank, "prepare_s": prep_s, "encode_s_per_chair": per_row}
         base["encode_wall_s"] = float(art.meta.get("encode_seconds", float("nan")))  # this artifact's missing rows
