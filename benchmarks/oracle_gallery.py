@@ -59,10 +59,9 @@ def artifact_label(art, d: int) -> str:
 
 
 def data_config(art):
-    from spodify.config import DataConfig
+    from spodify.config import DataConfig, config_from_record
 
-    data = art.meta.get("data") or {}
-    return DataConfig(**{k: v for k, v in data.items() if k in DataConfig.__dataclass_fields__})
+    return config_from_record(DataConfig, art.meta.get("data"))
 
 
 def shape_caption(src) -> str:

@@ -58,12 +58,12 @@ def build(resolution: int, k: float, num_shapes: int, select_n: int, max_rank: i
 
 def existing(path: str, cache: str):
     """An artifact built elsewhere (train.py): the artifact, 0 s of preparation, its store's seconds per row."""
-    from spodify.config import EncoderConfig
+    from spodify.config import EncoderConfig, config_from_record
     from spodify.encoder.artifact import SpectralArtifact
 
     art = SpectralArtifact.load(Path(path))
     enc_meta = art.meta["encoder"]
-    enc = EncoderConfig(**{k: v for k, v in enc_meta.items() if k in EncoderConfig.__dataclass_fields__})
+    enc = config_from_record(EncoderConfig, enc_meta)
     return art, 0.0, row_seconds(enc, cache)
 
 
@@ -80,7 +80,7 @@ def row_seconds(enc, cache: str) -> float:
 def oracle_rows(art, ds: list[int], max_shapes: int, points: int) -> list[dict]:
     import trimesh
 
-    from spodify.config import DataConfig
+    from spodify.config import DataConfig, config_from_record
     from spodify.data.sources import list_sources
     from spodify.metrics import mesh_components
     from spodify.pipeline.reconstruct import reconstruct_sources
@@ -88,7 +88,7 @@ def oracle_rows(art, ds: list[int], max_shapes: int, points: int) -> list[dict]:
     alpha_all, all_ids = art.rows("validation")
     ids = all_ids[:max_shapes]
     alphas = {i: alpha_all[j] for j, i in enumerate(ids)}
-    data = DataConfig(**{k: v for k, v in art.meta["data"].items() if k in DataConfig.__dataclass_fields__})
+    data = config_from_record(DataConfig, art.meta["data"])
     by_id = {s.id: s for s in list_sources(data)}
     out = []
     for d in ds:

@@ -47,7 +47,7 @@ def build(families: list[str], num_shapes: int, resolution: int, max_rank: int, 
 def rows_for(
     artifact, category: str, label: int | None, ds: list[int], max_shapes: int, points: int, basis: str
 ) -> list[dict]:
-    from spodify.config import DataConfig
+    from spodify.config import DataConfig, config_from_record
     from spodify.data.sources import list_sources
     from spodify.pipeline.reconstruct import reconstruct_sources
 
@@ -57,7 +57,7 @@ def rows_for(
     ids = ids[:max_shapes]
     alpha_all, all_ids = artifact.rows("test")
     alphas = {i: alpha_all[all_ids.index(i)] for i in ids}
-    data = DataConfig(**{k: v for k, v in artifact.meta["data"].items() if k in DataConfig.__dataclass_fields__})
+    data = config_from_record(DataConfig, artifact.meta["data"])
     by_id = {s.id: s for s in list_sources(data)}
     out = []
     for d in ds:

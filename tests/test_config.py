@@ -311,3 +311,15 @@ def test_train_stops_before_any_work(tmp_path):
     with pytest.raises(ConfigError, match="encoder.limiter"):
         train(cfg, run_dir=tmp_path / "run")
     assert not (tmp_path / "cache").exists() and not (tmp_path / "run").exists()
+
+
+def test_config_from_record_drops_unknown_keys_and_defaults_missing_ones():
+    """An artifact's recorded data/encoder dict back to its schema (spodify.config.config_from_record):
+    a key an older version wrote and the schema no longer has is dropped, a key it lacks takes the default."""
+    from spodify.config import EncoderConfig, config_from_record
+
+    data = config_from_record(DataConfig, {"num_shapes": 12, "family": "tables", "gone_key": 3})
+    assert (data.num_shapes, data.family, data.select_n_max) == (12, "tables", DataConfig().select_n_max)
+    enc = config_from_record(EncoderConfig, {"resolution": 32, "tanh_scale": 2.0, "removed": True})
+    assert (enc.resolution, enc.tanh_scale, enc.wavelet) == (32, 2.0, EncoderConfig().wavelet)
+    assert config_from_record(DataConfig, None) == DataConfig()

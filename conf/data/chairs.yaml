@@ -1,11 +1,13 @@
 # Embedded default: procedural chairs (4 legs / pedestal / sled, arms, slatted or solid backs).
 # 10 000 chairs in four named splits (DataConfig: validation_fraction = test_fraction = 0.1):
 # 1000 validation references (choosing settings, training previews), 1000 test references (the
-# reported tables), the basis fitted on 1000 random ones of the other 8000 (the paper's n = 1000),
-# and the remaining 7000 projected onto it (α = C V); the model trains on all 8000
+# reported tables), the basis fitted on 4000 random ones of the other 8000 (select_n_max; the
+# paper's n is 1000: encoder=paper, experiment=chairs64), and the remaining 4000 projected onto it
+# (α = C V); the model trains on all 8000
 # (TrainConfig: train_rows=all). On 900 rows the denoiser does no better than a Gaussian fitted to α
 # (docs/generator.md); the paper's own setting is experiment=paper_data (1000 chairs, fit rows only).
-# Encoding 10 000 chairs at 64³: ~0.2 s per chair and process at light load (once; cached in the store).
+# Encoding 10 000 chairs at 128³ (the default encoder): 18 min 17 s on two processes from an empty
+# store (once; cached there), docs/performance.md.
 name: chairs
 source: procedural
 family: chairs

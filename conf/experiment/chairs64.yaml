@@ -1,8 +1,9 @@
 # @package _global_
 # The default before session 14 (issue 24): 64³ fields (34³ low-pass coefficients), the paper's
 # limiter k = 1, the basis fitted on 1000 of the 8000 training chairs, d = 512. Its numbers:
-# docs/results.md ("The default at 64³"); at 64³ the oracle's chairs are one piece in ~58 %.
-# python train.py experiment=chairs64     (~9 min encoding, 22 min training on 2 cores)
+# docs/results.md ("The 64³ default on the test split", session 8: 1-NNA 65.0 %, 64.4 % of the samples
+# and 54.8 % of the oracle in one piece). python train.py experiment=chairs64   (encoding 10 000
+# chairs: 21 min measured beside other jobs, ~6 min projected quiet; training 25.5–30.3 min on 2 cores)
 encoder:
   resolution: 64
   tanh_scale: 1.0

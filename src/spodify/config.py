@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 from enum import Enum
-from typing import Any, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence, TypeVar
 
 from omegaconf import MISSING, OmegaConf
 
@@ -519,6 +519,7 @@ DEFAULT_SELECT_N = 1000  # DataConfig.select_n_max's default: data.select_n=null
 __all__ = [
     "as_dict",
     "cfg_value",
+    "config_from_record",
     "check_group_overrides",
     "small_model",
     "DataConfig",
@@ -552,6 +553,15 @@ def cfg_value(cfg: Any, dotted: str, default: Any = None) -> Any:
             return default
         node = node.get(part) if hasattr(node, "get") else getattr(node, part, None)
     return default if node is None else node
+
+
+_Schema = TypeVar("_Schema")
+
+
+def config_from_record(schema: type[_Schema], record: Mapping[str, Any] | None) -> _Schema:
+    """A schema dataclass (DataConfig, EncoderConfig) from the dict a run or an artifact recorded
+    (meta.json's "data" / "encoder"): keys the schema no longer has are dropped, missing ones default."""
+    return schema(**{k: v for k, v in (record or {}).items() if k in schema.__dataclass_fields__})
 
 
 def as_dict(cfg: Any) -> dict:

@@ -40,7 +40,7 @@ import yaml
 from tqdm.auto import tqdm
 
 from spodify.baselines import BASELINES, baseline_alpha
-from spodify.config import POINTCLOUD_NORMALIZATIONS, DataConfig, EvaluateConfig
+from spodify.config import POINTCLOUD_NORMALIZATIONS, DataConfig, EvaluateConfig, config_from_record
 from spodify.data.meshio import MESH_SUFFIXES, MeshError, load_mesh
 from spodify.data.sources import list_sources
 from spodify.io import atomic_save_npy, atomic_write_bytes, atomic_write_json, atomic_write_text
@@ -406,7 +406,7 @@ def evaluate_sweep(cfg: EvaluateConfig, evaluate_run) -> list[dict]:
 def _source_meshes(artifact_meta: dict, ids: Sequence[str], desc: str, progress: bool = True) -> list[trimesh.Trimesh | None]:
     """The source meshes of artifact shape ids (procedural or files), in the given order; None
     (reported) where a source is gone or unreadable."""
-    data = DataConfig(**{k: v for k, v in artifact_meta["data"].items() if k in DataConfig.__dataclass_fields__})
+    data = config_from_record(DataConfig, artifact_meta["data"])
     by_id = {s.id: s for s in list_sources(data)}
     out: list[trimesh.Trimesh | None] = []
     for i in tqdm(ids, desc=desc, unit="mesh", disable=not progress):
