@@ -14,7 +14,8 @@ do not see: shapes that decode in one piece. Three tables, each optional:
   shape; where the share drops is the noise range that breaks the samples.
 * ``--guidance W … [--guide CKPT]``: autoguidance (Karras et al. 2024): the run's network guided
   by a weaker one — the run's own guide (trained with guide.enabled=true), or the main EMA
-  network of another checkpoint on the same artifact (a smaller run, an earlier snapshot) —
+  network of another checkpoint on the same artifact (a smaller run, an earlier snapshot), or
+  with ``--guide-network guide`` that checkpoint's own guide (a guide trained for a fraction of the run) —
   D = D_guide + w (D_run − D_guide), at each weight w (1 = the run alone), at every σ or only
   inside ``--guidance-interval LO HI`` (the run's own setting is guide.sigma_lo/hi; this table
   uses the flag, default every σ, so a table means the same on any run).
@@ -27,6 +28,7 @@ do not see: shapes that decode in one piece. Three tables, each optional:
     python benchmarks/connectivity.py <run> --guidance 1 1.5 2 3          # the run's own guide, every σ
     python benchmarks/connectivity.py <run> --guidance 3 5 --guidance-interval 0 1
     python benchmarks/connectivity.py <run> --guide <run>/checkpoints/<early>.ckpt --guidance 2
+    python benchmarks/connectivity.py <run> --guide <run>/checkpoints/<early>.ckpt --guide-network guide --guidance 3
     python benchmarks/connectivity.py <run> --sampler-settings '{"num_steps": 32}' '{"S_churn": 40, "S_min": 0.05, "S_max": 50, "S_noise": 1.003}'
 """
 
@@ -89,6 +91,9 @@ def main() -> None:
     ap.add_argument("--truncate", nargs="*", type=int, default=[], help="decode from the first K features")
     ap.add_argument("--renoise", nargs="*", type=float, default=[], help="σ levels for the held-out SDEdit test")
     ap.add_argument("--guide", default=None, help="a checkpoint (or run directory) of a weaker model on the same artifact")
+    ap.add_argument("--guide-network", choices=["main", "guide"], default="main",
+                    help="which EMA network of --guide guides: its main one, or its own autoguidance guide "
+                         "(a keep_checkpoints snapshot's guide: the guide trained for a fraction of the run)")
     ap.add_argument("--guidance", nargs="*", type=float, default=[], help="autoguidance weights w (1 = no guidance)")
     ap.add_argument("--guidance-interval", nargs=2, type=float, default=[0.0, float("inf")], metavar=("LO", "HI"),
                     help="guide only for σ in [LO, HI] (default: every σ)")
@@ -133,7 +138,12 @@ def main() -> None:
             other = Generator.from_checkpoint(last_checkpoint(path) if path.is_dir() else path, device="cpu")
             if other.info.get("artifact_hash") != gen.info.get("artifact_hash"):
                 ap.error(f"{args.guide} was trained on another artifact than {args.run_dir}")
-            guide_net, name = other.net, f"{args.guide} (its main EMA network)"
+            if args.guide_network == "guide":
+                if other.guide is None:
+                    ap.error(f"{args.guide} has no autoguidance guide (trained without guide.enabled)")
+                guide_net, name = other.guide, f"{args.guide} (its guide's EMA network)"
+            else:
+                guide_net, name = other.net, f"{args.guide} (its main EMA network)"
         lo, hi = args.guidance_interval
         print(f"guide: {name}, {sum(p.numel() for p in guide_net.parameters())} parameters; σ in [{lo}, {hi}]")
         rows = []

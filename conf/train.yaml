@@ -12,7 +12,7 @@
 #   ema.*      gamma (EDM2's power profile; null: exponential), decay, enabled, warmup, update_every
 #   guide.*    autoguidance: enabled (train a weaker denoiser beside the main one), weight (the guidance
 #              weight generation uses; 1: off), sigma_lo / sigma_hi (the σ range where it applies),
-#              model (its network by _target_; model=mlp_small's)
+#              model (its network by _target_; model=mlp_small's), train_steps (train it for the first N steps only)
 #   sampler.*  the EDM sampler of the training previews (spodify.config.SamplerConfig)
 #   monitor.*  log_every_n_steps, preview_every_n_steps, num_preview_samples, preview_sampler_steps, sigma_bins, …
 #   model=…    conf/model/ (the network F, built by _target_ with d); trainer=…  conf/trainer/ (lightning.Trainer's arguments)

@@ -191,6 +191,38 @@ def test_resume_restores_the_guide_exactly(art, tmp_path):
     assert _state(tmp_path)["guide_optimizer"]["state"][0]["step"].item() == 60
 
 
+def test_a_guide_trained_for_part_of_the_run_is_the_shorter_runs_guide(art, tmp_path):
+    """guide.train_steps = 20 in a 40-step run leaves the guide, its EMA and its AdamW exactly as a
+    20-step run left them (the first 20 steps draw the same batches and noise); the main network
+    trains on to step 40; the guide's loss is logged only while it trains; and a run resumed after
+    the freeze keeps the guide frozen."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    over = {"trainer.val_check_interval": 1000, **GUIDE}
+    short, part, resumed = (tmp_path / n for n in ("short", "part", "resumed"))
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 20, **over}), run_dir=short)
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 40, "guide.train_steps": 20, **over}), run_dir=part)
+    a, b = _state(short), _state(part)
+    guide_keys = [k for k in a["state_dict"] if k.startswith(("guide.", "guide_ema."))]
+    assert guide_keys
+    for k in guide_keys:
+        torch.testing.assert_close(b["state_dict"][k], a["state_dict"][k], rtol=0, atol=0, msg=k)
+    assert b["guide_optimizer"]["state"][0]["step"].item() == 20 and b["global_step"] == 40
+    assert not torch.equal(b["state_dict"]["net_ema.model.out.weight"], a["state_dict"]["net_ema.model.out.weight"])
+
+    ea = EventAccumulator(str(part / "tensorboard"))
+    ea.Reload()
+    assert [e.step for e in ea.Scalars("train/guide_loss")] == [10, 20]
+    assert max(e.step for e in ea.Scalars("train/loss")) == 40
+
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 30, "guide.train_steps": 20, **over}), run_dir=resumed)
+    train(tiny_cfg(art.root, **{"trainer.max_steps": 40, "guide.train_steps": 20, "ckpt_path": "last", **over}), run_dir=resumed)
+    c = _state(resumed)
+    assert c["global_step"] == 40
+    for k in guide_keys:
+        torch.testing.assert_close(c["state_dict"][k], a["state_dict"][k], rtol=0, atol=0, msg=k)
+
+
 def test_the_guide_config_is_checked_at_start_up(art, tmp_path):
     from spodify.validation import ConfigError, validate_config
 
@@ -202,6 +234,8 @@ def test_the_guide_config_is_checked_at_start_up(art, tmp_path):
         validate_config(tiny_cfg(art.root, **{"guide.enabled": True, "guide.model.width": 64, "guide.model.depth": 2}), "train")
     with pytest.raises(ConfigError, match="guide.sigma_lo"):
         validate_config(tiny_cfg(art.root, **{"guide.sigma_lo": 2.0, "guide.sigma_hi": 1.0}), "train")
+    with pytest.raises(ConfigError, match="guide.train_steps"):
+        validate_config(tiny_cfg(art.root, **{"guide.enabled": True, "guide.train_steps": 0}), "train")
 
 
 def test_the_guide_steps_with_the_main_optimizer_under_accumulation(art, tmp_path):

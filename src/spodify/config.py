@@ -186,7 +186,10 @@ class GuideConfig:
       generate.py / evaluate.py `guidance=` overrides it;
     sigma_lo, sigma_hi: the noise levels σ (in α̂ units) where guidance applies, the main network
       alone outside (Kynkäänniemi et al. 2024);
-    model: the guide's network by `_target_` (default: `small_model()`, model=mlp_small).
+    model: the guide's network by `_target_` (default: `small_model()`, model=mlp_small);
+    train_steps: the guide trains for the first train_steps optimiser steps only, then it and its
+      EMA stay as they are (Karras et al. weaken the guide by a shorter training as well as a smaller
+      network); null: the whole run.
 
     The defaults (on, w = 3 for σ ≤ 1) are the measured choice of docs/generator.md.
     """
@@ -196,6 +199,7 @@ class GuideConfig:
     sigma_lo: float = 0.0
     sigma_hi: float = 1.0
     model: ModelConfig = field(default_factory=small_model)
+    train_steps: Optional[int] = None
 
 
 @dataclass

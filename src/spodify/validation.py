@@ -381,6 +381,7 @@ def _check_train(c: _Checks) -> None:
         c.number("guide.model.width", 1, integer=True)
         c.number("guide.model.depth", 1, integer=True)
         c.number("guide.model.emb_dim", 1, integer=True)
+        c.number("guide.train_steps", 1, integer=True, optional=True)
         c.dotted_name("guide.model._target_")
         gw, gd = cfg_value(c.cfg, "guide.model.width"), cfg_value(c.cfg, "guide.model.depth")
         mw, md = cfg_value(c.cfg, "model.width"), cfg_value(c.cfg, "model.depth")

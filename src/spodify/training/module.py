@@ -180,8 +180,11 @@ class SpoDifyModule(pl.LightningModule):
         self.guide_ema = copy.deepcopy(self.guide).requires_grad_(False) if c.ema.enabled and guide is not None else None
         self.guide_optimizer: Optional[torch.optim.Optimizer] = None
         self._guide_optimizer_state: Optional[dict] = None  # from a checkpoint, until the optimizer exists
-        pairs = [(a, b) for a, b in ((self.net, self.net_ema), (self.guide, self.guide_ema)) if b is not None]
-        self.ema = WeightEMA.from_config(pairs, c.ema) if c.ema.enabled else None
+        # Two averagers: the guide's stops with its training (guide.train_steps), the main network's does not.
+        self.ema = WeightEMA.from_config([(self.net, self.net_ema)], c.ema) if c.ema.enabled else None
+        self.guide_averager = WeightEMA.from_config([(self.guide, self.guide_ema)], c.ema) if self.guide_ema is not None else None
+        steps = (c.get("guide") or {}).get("train_steps") if self.guide is not None else None
+        self.guide_train_steps: Optional[int] = None if steps is None else int(steps)
         self.num_parameters = count_parameters(self.net)
         self.lam = float(c.loss["lambda"])
         self.basis_mode = str(c.loss.basis_mode)
@@ -335,12 +338,18 @@ class SpoDifyModule(pl.LightningModule):
         else:
             torch._foreach_div_(grads, scale)
 
+    def guide_trains_at(self, step: int) -> bool:
+        """Whether the guide trains in optimiser step `step` (1-based): every step, or the first
+        guide.train_steps; after those the guide and its EMA stay as they are."""
+        return self.guide is not None and (self.guide_train_steps is None or step <= self.guide_train_steps)
+
     def training_step(self, batch: Tensor | list[Tensor], batch_idx: int) -> Tensor:
         y, labels = conditioning.batch_labels(batch)
         labels = conditioning.training_labels(self, labels)  # None unless class-conditional; label dropout
         terms = self._loss_fn()(self.net, y, V=self.V, class_labels=labels)
         self.sums.add(terms, self.sigma_edges)
-        if self.guide is None:
+        if not self.guide_trains_at(int(self.global_step) + 1):
+            self.sums.guide = False  # a frozen guide has no training loss to log
             return terms.loss.mean()
         guide_terms = self._loss_fn()(self.guide, y, V=self.V, class_labels=labels)  # its own σ and noise draws
         self.sums.add_at(self.sums.slots.guide_loss, guide_terms.loss.detach().sum())
@@ -367,6 +376,8 @@ class SpoDifyModule(pl.LightningModule):
         if t is None:
             t = self.trainer.global_step if self._trainer is not None else 0
         self.ema.update(t, once_per_step=self._trainer is not None)
+        if self.guide_averager is not None and self.guide_trains_at(t):
+            self.guide_averager.update(t, once_per_step=self._trainer is not None)
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         info = checkpoint.get(CHECKPOINT_KEY)
@@ -379,8 +390,9 @@ class SpoDifyModule(pl.LightningModule):
         normalizer = AlphaNormalizer(np.asarray(info["alpha_min"], dtype=np.float64), np.asarray(info["alpha_max"], dtype=np.float64))
         keep = {k: v for k, v in info.items() if k not in ("alpha_min", "alpha_max", "config")}
         self.set_data_stats(normalizer, info["sigma_data"], keep)
-        if self.ema is not None:
-            self.ema.reset()
+        for averager in (self.ema, self.guide_averager):
+            if averager is not None:
+                averager.reset()
         self.hot.params = None
         self._rng_to_restore = checkpoint.get(RNG_KEY)  # set in on_train_start, after anything that seeds
         self.sums.load_state(checkpoint.get(LOG_SUMS_KEY))
