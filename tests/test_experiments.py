@@ -93,14 +93,17 @@ def test_multi_category_is_the_measured_recipe():
 
 
 def test_default_is_the_measured_128_recipe():
-    """docs/results.md's default: R = 128, k = 8, n = 4000 of the 8000 training chairs, d = 512;
-    experiment=chairs64 is the previous default (R = 64, k = 1, n = 1000), the recipe otherwise the same."""
+    """docs/results.md's default: R = 128, k = 8, n = 4000 of the 8000 training chairs, d = 512, the
+    guide trained for the first 5000 steps; experiment=chairs64 is the previous default (R = 64, k = 1,
+    n = 1000, the guide trained the whole run), the recipe otherwise the same."""
     cfg = _compose()
     assert (cfg.encoder.resolution, cfg.encoder.tanh_scale, cfg.d) == (128, 8.0, 512)
     assert (cfg.data.num_shapes, cfg.data.select, cfg.data.select_n, cfg.data.select_n_max) == (10000, "random", None, 4000)
     assert fit_rank_bound(cfg.data, cfg.encoder) == 1000  # the rank cap: d <= 1000, n = 4000 rows fit it
     old = _compose("experiment=chairs64")
     assert (old.encoder.resolution, old.encoder.tanh_scale, old.data.select_n_max, old.d) == (64, 1.0, 1000, 512)
+    assert (cfg.guide.train_steps, old.guide.train_steps) == (5000, None)
+    old.guide.train_steps = cfg.guide.train_steps
     assert {k: v for k, v in old.items() if k not in ("encoder", "data", "hydra")} == {
         k: v for k, v in cfg.items() if k not in ("encoder", "data", "hydra")}
     paper = _compose("encoder=paper")

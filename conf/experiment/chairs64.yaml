@@ -10,3 +10,5 @@ encoder:
 data:
   select_n_max: 1000
 d: 512
+guide:
+  train_steps: null  # the guide trained the whole run in every 64³ measurement

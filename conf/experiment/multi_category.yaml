@@ -21,3 +21,4 @@ trainer:
   max_steps: 6000
 guide:
   weight: 2.0
+  train_steps: null  # the guide trains the whole run, as measured

@@ -188,10 +188,11 @@ class GuideConfig:
       alone outside (Kynkäänniemi et al. 2024);
     model: the guide's network by `_target_` (default: `small_model()`, model=mlp_small);
     train_steps: the guide trains for the first train_steps optimiser steps only, then it and its
-      EMA stay as they are (Karras et al. weaken the guide by a shorter training as well as a smaller
-      network); null: the whole run.
+      EMA stay as they are and cost nothing (Karras et al. weaken the guide by a shorter training as
+      well as a smaller network); null: the whole run.
 
-    The defaults (on, w = 3 for σ ≤ 1) are the measured choice of docs/generator.md.
+    The defaults (on, w = 3 for σ ≤ 1, trained for the first 5000 of the run's steps) are the
+    measured choice of docs/generator.md.
     """
 
     enabled: bool = True
@@ -199,7 +200,7 @@ class GuideConfig:
     sigma_lo: float = 0.0
     sigma_hi: float = 1.0
     model: ModelConfig = field(default_factory=small_model)
-    train_steps: Optional[int] = None
+    train_steps: Optional[int] = 5000
 
 
 @dataclass
