@@ -39,7 +39,7 @@ def main() -> None:
     from spodify.data.sources import list_sources
     from spodify.diffusion.generator import Generator, last_checkpoint
     from spodify.encoder.artifact import SpectralArtifact
-    from spodify.encoder.decode import SpectralDecoder, crop_to_surface, mesh_from_crop
+    from spodify.encoder.decode import SpectralDecoder, field_to_mesh
     from spodify.encoder.encode import limited_field
     from spodify.encoder.limiter import apply_limiter, surface_level
     from spodify.metrics.mesh_quality import mesh_components
@@ -59,8 +59,8 @@ def main() -> None:
     by_id = {s.id: s for s in list_sources(config_from_record(DataConfig, art.meta["data"]))}
 
     def pieces(field: np.ndarray, level: float) -> int:
-        cropped = crop_to_surface(field, level)
-        return 0 if cropped is None else mesh_components(mesh_from_crop(*cropped, R, level))["n_components"]
+        mesh = field_to_mesh(field, level)
+        return 0 if mesh is None else mesh_components(mesh)["n_components"]
 
     s_one, o_one, iou, vol = (np.zeros((n, len(levels))) for _ in range(4))
     t0 = time.perf_counter()
