@@ -11,7 +11,7 @@ iterates of its interval (s_{i−1}, s_i] (s_0 = 0); the power profile τ^γ (`e
 and the averaged network is Σ w_i θ_ema(s_i) for the EMA networks (`net_ema`, `guide_ema`).
 It is exact where each snapshot's EMA is the mean of its interval and close where the run's own
 EMA is short against the spacing (ema.gamma=null with decay 0.999 against snapshots 5000 steps
-apart, ~1000 steps against 5000); snapshots of a long EMA (the default γ = 2) are themselves long
+apart, ~1000 steps against 5000); snapshots of a long EMA (γ = 2, or the default 0.5) are themselves long
 averages, so averaging them lengthens the profile further than w says.
 
     python scripts/average_snapshots.py outputs/train/<run> --gamma 2 4   # → <run>/posthoc/gamma_2/, gamma_4/
