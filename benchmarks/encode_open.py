@@ -25,8 +25,9 @@ way in the same run, back to back with this one:
     python benchmarks/encode_open.py --stages --baseline /tmp/spodify-main --resolutions 64 128 256
 --open: for CGAL's meshes with holes (elephant-with-holes, pig.stl, b9_mesh) and open shells made
 from closed ones (--shell-holes faces removed at random: that many boundary loops), the inside
-test (`inside_grid`) with each caps evaluator (groups, tree, auto) — checking they agree cell by
-cell — and the unsigned distance. pysdf, where importable, in the same run.
+test (`inside_grid`) with each caps evaluator (--cap-methods: groups, tree, fwn; and auto, with what it
+picked) — checking they agree cell by cell — and the unsigned distance. pysdf, where importable, in
+the same run.
 
 --table: one markdown table, rows (mesh, R): faces, boundary loops (as the inside test sees them, after
 its merge and orientation repair), and CPU s of our signed field (unsigned distance + inside test + the
@@ -195,9 +196,9 @@ def open_meshes(args) -> None:
     for name in args.shells if args.shells is not None else ["fandisk.off", "elephant.off"]:
         cases.append((name, args.shell_holes))
     print(
-        "\n| mesh | faces | loops | cap triangles | R | inside groups s | inside tree s | inside auto s (picks) | same cells | unsigned distance s | pysdf s |"
+        "\n| mesh | faces | loops | cap triangles | R | inside groups s | inside tree s | inside fwn s | inside auto s (picks) | same cells | unsigned distance s | pysdf s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, holes in cases:
         m = trimesh.load(meshes / name, process=False, force="mesh")
         v = normalization_transform(m.vertices, 0.05).apply(np.asarray(m.vertices, float))
@@ -214,16 +215,17 @@ def open_meshes(args) -> None:
         for R in args.resolutions:
             t = {}
             got = {}
-            for method in ("groups", "tree", "auto"):
+            for method in args.cap_methods + ["auto"]:
                 S._CAPS_METHOD = method
                 S.inside_grid(v, f, 16, workers=1)
                 t[method], got[method] = cpu(lambda: S.inside_grid(v, f, R, workers=1), args.repeats)
+            picks = S._CAP_STATS.get("method", "groups")  # what the last (auto) call took
             S._CAPS_METHOD = "auto"
-            picks = "tree" if ncap >= S._CAP_TREE_MIN_PER_LOOP * max(loops, 1) else "groups"
-            same = all(np.array_equal(got[k], got["groups"]) for k in got)
+            t = {k: f"{t[k]:.3f}" if k in t else "–" for k in ("groups", "tree", "fwn", "auto")}
+            same = all(np.array_equal(got[k], got["auto"]) for k in got)
             t_udf, _ = cpu(lambda: S.unsigned_distance_grid(v, f, R, workers=1), 1)
             print(
-                f"| {label} | {len(f)} | {loops} | {ncap} | {R} | {t['groups']:.3f} | {t['tree']:.3f} | {t['auto']:.3f} ({picks}) | {same} | {t_udf:.3f} | {pysdf_time(v, f, R)} |",
+                f"| {label} | {len(f)} | {loops} | {ncap} | {R} | {t['groups']} | {t['tree']} | {t['fwn']} | {t['auto']} ({picks}) | {same} | {t_udf:.3f} | {pysdf_time(v, f, R)} |",
                 flush=True,
             )
 
@@ -618,6 +620,13 @@ def main() -> None:
         help="closed CGAL meshes made open shells (default: fandisk.off elephant.off; --table: fandisk.off)",
     )
     ap.add_argument("--shell-holes", type=int, default=300)
+    ap.add_argument(
+        "--cap-methods",
+        nargs="*",
+        default=["groups", "tree", "fwn"],
+        choices=["groups", "tree", "fwn"],
+        help="--open: the cap evaluators timed beside auto (the groups and the tree take minutes on b9 at 128³)",
+    )
     ap.add_argument(
         "--table", action="store_true", help="the issue's encode table: stages, encode_mesh, pysdf; disk per shape"
     )

@@ -530,12 +530,13 @@ def _cut_sphere() -> tuple[np.ndarray, np.ndarray]:
     return v, f[v[f].mean(1)[:, 2] < 0.15]
 
 
-@pytest.mark.parametrize("method", ["groups", "tree"])
+@pytest.mark.parametrize("method", ["groups", "tree", "fwn"])
 @pytest.mark.parametrize("sign", ["winding", "abs"])
 @pytest.mark.parametrize("make", [_sphere_with_holes, _cut_sphere, lambda: (sphere()[0], _open_shell(*sphere(), 60))])
 def test_cap_methods_equal_the_thresholded_winding_number(make, sign, method, monkeypatch) -> None:
-    """Both cap evaluators (the groups of fan triangles and the tree over balanced caps)
-    decide every cell as the brute-force winding number does."""
+    """The cap evaluators (the groups of fan triangles, the tree over balanced caps, pcu's fast
+    winding number with the exact sum near ½) decide every cell as the brute-force winding
+    number does."""
     monkeypatch.setattr(S, "_CAPS_METHOD", method)
     v, f = make()
     R = 24
@@ -564,7 +565,7 @@ def test_balanced_caps_close_the_chain() -> None:
 def test_cap_methods_agree_on_cgal_meshes(cgal_meshes, name, monkeypatch) -> None:
     """CGAL's meshes with holes (154 loops in the elephant, 426 in pig.stl, 76 long ones in
     b9_mesh) and an open shell of the fandisk (300 faces removed: ~300 loops): the tree, the
-    groups and `auto` give the same inside at every cell."""
+    groups, the fast winding number and `auto` give the same inside at every cell."""
     path = cgal_meshes / name
     if not path.exists():
         pytest.skip(f"{name} is not in this CGAL data set")
@@ -574,12 +575,38 @@ def test_cap_methods_agree_on_cgal_meshes(cgal_meshes, name, monkeypatch) -> Non
         f = _open_shell(v, f, 300)
     R = 32
     got = {}
-    for method in ("groups", "tree", "auto"):
+    for method in ("groups", "tree", "fwn", "auto"):
         monkeypatch.setattr(S, "_CAPS_METHOD", method)
         got[method] = S.inside_grid(v, f, R)
     np.testing.assert_array_equal(got["tree"], got["groups"])
+    np.testing.assert_array_equal(got["fwn"], got["groups"])
     np.testing.assert_array_equal(got["auto"], got["groups"])
     assert got["groups"].any()
+
+
+def test_fwn_caps_sum_exactly_near_one_half(monkeypatch) -> None:
+    """"fwn": the flagged cells within the margin of ½ are summed over every cap (a margin
+    of 1 sends every flagged cell there, 0 none), and either way each cell is the brute-force
+    decision away from ½ — so the fast winding number's sign convention and the exact
+    kernel's are both checked; "auto" takes the groups where few cells are flagged."""
+    v, f = _cut_sphere()
+    R = 24
+    w = exact_winding_number(v, f, S.grid_points(R)).reshape(R, R, R)
+    monkeypatch.setattr(S, "_CAPS_METHOD", "fwn")
+    exact = {}
+    for margin in (0.0, 1.0):
+        monkeypatch.setattr(S, "_FWN_MARGIN", margin)
+        got = S.inside_grid(v, f, R, sign="winding")
+        exact[margin] = S._CAP_STATS["exact_cells"]
+        clear = np.abs(w - 0.5) > 0.02
+        np.testing.assert_array_equal(got[clear], (w > 0.5)[clear])
+    assert exact[0.0] == 0 and exact[1.0] == S._CAP_STATS["cells"] > 0
+    monkeypatch.setattr(S, "_CAPS_METHOD", "auto")
+    monkeypatch.setattr(S, "_FWN_MIN_CELLS_PER_FACE", 10**6)
+    got = S.inside_grid(v, f, R, sign="winding")  # the groups on the cells already flagged
+    assert S._CAP_STATS["method"] == "groups"
+    monkeypatch.setattr(S, "_CAPS_METHOD", "groups")  # the groups computing their own bound
+    np.testing.assert_array_equal(got, S.inside_grid(v, f, R, sign="winding"))
 
 
 @pytest.mark.slow

@@ -613,13 +613,16 @@ def _cap_groups(caps: np.ndarray, loop: np.ndarray, size: int = 16) -> tuple[np.
     return np.ascontiguousarray(caps.reshape(-1, 9)), gstart, np.concatenate([gc, grad[:, None]], 1), garea, gvec
 
 
-def _inside_with_caps(n: np.ndarray, caps: np.ndarray, loop: np.ndarray, R: int, absolute: bool = False, workers: int = 1, block: int = 8, method: str = "groups") -> np.ndarray:
+def _inside_with_caps(
+    n: np.ndarray, caps: np.ndarray, loop: np.ndarray, R: int, absolute: bool = False, workers: int = 1, block: int = 8, method: str = "groups", flag: np.ndarray | None = None
+) -> np.ndarray:
     """inside ⟺ n − w_C > ½ (``absolute``: |n − w_C| > ½), w_C the winding number of the
     caps (K, 3, 3) of the loops `loop` (K,) (`_close` order),
     evaluated (compiled) only in blocks of `block`³ cells where the bound
     Σ_groups min(count/2, area / (4π dist²)) does not exclude |w_C| ≥ ½; in those, groups
     of caps far from the block enter as an error bar, and a cell whose decision the bar
-    could change is summed over every cap (so the decision is the exact one)."""
+    could change is summed over every cap (so the decision is the exact one). `flag` (R³ bool):
+    the cells `sdf_kernels.caps_flag` found with the same bound and `block` (not recomputed)."""
     from spodify.encoder import sdf_kernels as K
 
     inside = (np.abs(n) >= 1) if absolute else (n >= 1)
@@ -633,19 +636,69 @@ def _inside_with_caps(n: np.ndarray, caps: np.ndarray, loop: np.ndarray, R: int,
         import numba
 
         numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
-    (K.caps_inside if parallel else K.caps_inside_serial)(tri, gsph, gstart, garea, gvec, flat_n, flat_in, R, min(block, R), absolute)
+    flag = np.zeros(0, bool) if flag is None else flag
+    (K.caps_inside if parallel else K.caps_inside_serial)(tri, gsph, gstart, garea, gvec, flat_n, flat_in, R, min(block, R), absolute, flag)
+    return inside
+
+
+def _inside_with_fwn(
+    n: np.ndarray, caps: np.ndarray, loop: np.ndarray, V: np.ndarray, ff: np.ndarray, R: int, absolute: bool = False, workers: int = 1, groups_below: int = 0
+) -> np.ndarray:
+    """`_inside_with_caps` through the fast winding number: the cells where the groups'
+    bound does not exclude |w_C| ≥ ½ (`sdf_kernels.caps_flag`) take the decision of
+    point-cloud-utils' fast winding number w_S of the surface (V, ff) (libigl's, Barill et al.
+    2018: the reference method's sign), except those within `_FWN_MARGIN` of the threshold,
+    which are summed over every cap (`sdf_kernels.caps_decide_cells`). The decision is the
+    exact one wherever the fast winding number's error is below the margin (measured ≤ 4e-3,
+    docs/performance.md). Fewer flagged cells than `groups_below`: the groups' kernel
+    (`_inside_with_caps`) instead, cheaper than building the fast winding number's tree."""
+    import point_cloud_utils as pcu
+
+    from spodify.encoder import sdf_kernels as K
+
+    inside = (np.abs(n) >= 1) if absolute else (n >= 1)
+    tri, gstart, gsph, garea, _ = _cap_groups(caps, loop)
+    parallel = workers > 1 and R >= 64
+    if parallel:
+        import numba
+
+        numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
+    flag = np.zeros(R**3, bool)
+    (K.caps_flag if parallel else K.caps_flag_serial)(gsph, gstart, garea, R, min(8, R), flag)
+    cells = np.flatnonzero(flag)
+    _CAP_STATS.clear()
+    _CAP_STATS.update(caps=len(tri), cells=len(cells), exact_cells=0, method="fwn")
+    if len(cells) == 0:
+        return inside
+    if len(cells) < groups_below:
+        _CAP_STATS.update(method="groups")
+        return _inside_with_caps(n, caps, loop, R, absolute=absolute, workers=workers, flag=flag)
+    g = grid_coordinates(R)
+    pts = np.stack([g[cells // (R * R)], g[(cells // R) % R], g[cells % R]], 1)
+    w = np.asarray(pcu.triangle_soup_fast_winding_number(np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(ff, dtype=np.int64), pts), dtype=np.float64)
+    x = np.abs(w) if absolute else w
+    flat_in = inside.reshape(-1)
+    flat_in[cells] = x > 0.5
+    close = np.ascontiguousarray(cells[np.abs(x - 0.5) < _FWN_MARGIN])
+    if len(close):
+        flat_n = np.ascontiguousarray(n.reshape(-1), dtype=np.int32)
+        (K.caps_decide_cells if parallel else K.caps_decide_cells_serial)(tri, close, flat_n, flat_in, R, absolute)
+    _CAP_STATS.update(exact_cells=len(close))
     return inside
 
 
 # How the caps' winding number is evaluated (docs/performance.md, "Open meshes"): "groups" (per 8³
 # block and per cell, a bound over groups of 16 fan triangles, exact near, dipoles far), "tree"
 # (balanced-diagonal caps in a Barnes–Hut tree, decided block by block where the tree's interval
-# allows), or "auto": the tree where the loops are long (≥ _CAP_TREE_MIN_PER_LOOP cap triangles per
-# loop on average: fans as wide as a CAD part, where the tree measured 1.3–1.6× faster), else the
-# groups (many small holes, where the groups measured 2–4× faster). Every method gives the exact
-# decision (the same cells, tested).
+# allows), "fwn" (the cells the groups' bound flags take pcu's fast winding number, those within
+# _FWN_MARGIN of ½ the sum over every cap), or "auto": "fwn" where the groups' bound flags at least
+# _FWN_MIN_CELLS_PER_FACE cells per surface face (long loops, big holes: 16× faster than the groups on
+# CGAL's b9 at 64³), else the groups (a few small holes, where building the fast winding number's
+# tree costs more than the cells). "groups" and "tree" give the exact decision; "fwn" the exact one
+# wherever pcu's error is below the margin (the same cells on every mesh measured, tested).
 _CAPS_METHOD = "auto"
-_CAP_TREE_MIN_PER_LOOP = 16
+_FWN_MIN_CELLS_PER_FACE = 2
+_FWN_MARGIN = 0.02  # "fwn": cells with |w − ½| below this are summed exactly (pcu's error measured ≤ 4e-3)
 _CAP_THETA = 0.3  # a cap-tree node enters as a dipole where (ρ + r_block) ≤ θ · (its gap)
 _CAP_TINY = 1e-6  # a node whose |w| bound over a block is below this enters as that bound
 _CAP_LOOSE = 1.0 / 64  # a node whose |w| bound is below this may enter as that bound (a second pass at a cell without)
@@ -800,16 +853,10 @@ def inside_grid(
     if sign == "repaired":
         ff, _ = repair_orientation(V, ff)
     method = _CAPS_METHOD
-    if method == "auto":
-        method = "groups"
-        V2, T2, ncap2 = _close(V, ff)
-        if ncap2:  # long loops (fans as wide as a CAD part's seam): the tree wins; many small holes: the groups
-            loops = len(V2) - len(V)
-            method = "tree" if ncap2 >= _CAP_TREE_MIN_PER_LOOP * loops else "groups"
     if method == "tree":
         V, T, ncap, _ = _close_balanced(V, ff)
     else:
-        V, T, ncap = (V2, T2, ncap2) if _CAPS_METHOD == "auto" else _close(V, ff)
+        V, T, ncap = _close(V, ff)
     n = _crossing_count(V, T, R)
     absolute = sign == "abs"
     if ncap == 0:
@@ -818,6 +865,9 @@ def inside_grid(
     if method == "tree":
         inside = (np.abs(n) >= 1) if absolute else (n >= 1)
         return _inside_with_cap_tree(n, V[capT], inside, R, absolute=absolute, workers=W)
+    if method in ("fwn", "auto"):
+        groups_below = _FWN_MIN_CELLS_PER_FACE * (len(T) - ncap) if method == "auto" else 0
+        return _inside_with_fwn(n, V[capT], capT[:, 2], V, T[: len(T) - ncap], R, absolute=absolute, workers=W, groups_below=groups_below)
     return _inside_with_caps(n, V[capT], capT[:, 2], R, absolute=absolute, workers=W, method="groups")
 
 

@@ -23,9 +23,12 @@ a thread pool (forked encoder workers):
 * `exact_grid`: exact distances of every free cell by brute force over groups of
   spatially sorted triangles, pruned by bounding spheres (the coarsest level).
 
-Two sign kernels: `caps_inside` (and `caps_inside_serial`) corrects the crossing-count
+Sign kernels: `caps_inside` (and `caps_inside_serial`) corrects the crossing-count
 inside test for the caps of an open mesh (the caps' winding number where it can reach
-½: exact near, dipoles with error bars far, exact everywhere the bars leave open), and
+½: exact near, dipoles with error bars far, exact everywhere the bars leave open);
+`caps_flag` marks the cells where the caps can matter by the same bounds and
+`caps_decide_cells` decides given cells by the sum over every cap (the fast winding
+number's path, `sdf._inside_with_fwn`); `caps_inside_tree` is the tree evaluator; and
 `orient_faces` orients the faces of each part consistently (breadth-first search).
 """
 
@@ -428,7 +431,7 @@ def _group_sum(tri, gstart, g, px, py, pz) -> float:
 
 
 @nb.njit(inline="always", **_JIT)
-def _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, blk, cand) -> int:
+def _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, blk, cand, flag) -> int:
     """One block of B³ cells: the inside decision n − w_C > ½ (or |n − w_C| > ½) where
     the caps' winding number w_C can reach ½ (else n alone decides). Per cell, a cap
     group within 3 of its radii ρ is summed exactly; a farther one enters as its dipole
@@ -436,7 +439,8 @@ def _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, blk, 
     (the field's gradient is at most 2/|y|³); groups whose bound over the whole block
     is below 1e-4 enter as that bound only. A cell whose decision the bars could
     change is summed over every cap triangle. Returns the cells evaluated (cells whose
-    own bound excludes |w_C| ≥ ½ are skipped)."""
+    own bound excludes |w_C| ≥ ½ are skipped; with `flag` (R³ bool, `caps_flag`'s: the same
+    bound, already computed) those not flagged, an empty `flag` computes the bound here)."""
     nbk = (R + B - 1) // B
     bi = blk // (nbk * nbk)
     bj = (blk // nbk) % nbk
@@ -471,11 +475,15 @@ def _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, blk, 
             for k in range(bk * B, min(R, bk * B + B)):
                 pz = (k + 0.5) * h - 0.5
                 idx = (i * R + j) * R + k
-                ub = bar0
-                for q in range(nc):
-                    ub += _group_bound(gsph, gstart, garea, cand[q], px, py, pz, 0.0)
-                if ub < 0.49:
-                    continue  # |w_C| < ½ at this cell
+                if flag.shape[0]:
+                    if not flag[idx]:
+                        continue
+                else:
+                    ub = bar0
+                    for q in range(nc):
+                        ub += _group_bound(gsph, gstart, garea, cand[q], px, py, pz, 0.0)
+                    if ub < 0.49:
+                        continue  # |w_C| < ½ at this cell
                 w = 0.0
                 bar = bar0
                 for q in range(nc):
@@ -503,26 +511,120 @@ def _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, blk, 
 
 
 @nb.njit(parallel=True, **_JIT)
-def caps_inside(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute) -> int:
+def caps_inside(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, flag) -> int:
     """Correct `inside` (R³ bool, n ≥ 1 or |n| ≥ 1 on entry) for the caps: tri (K, 9)
     cap triangles in groups g = tri[gstart[g]:gstart[g+1]] with bounding spheres gsph
-    (G, 4), areas garea (G,) and vector areas gvec (G, 3); n (R³,) the crossing count of the closed chain."""
+    (G, 4), areas garea (G,) and vector areas gvec (G, 3); n (R³,) the crossing count of the closed chain;
+    flag (R³ bool, or empty): the cells `caps_flag` found, else the bound is computed per cell."""
     nbk = (R + B - 1) // B
     counts = np.zeros(nbk**3, np.int64)
     for blk in nb.prange(nbk**3):
         cand = np.empty(gsph.shape[0], np.int64)
-        counts[blk] = _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, np.int64(blk), cand)
+        counts[blk] = _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, np.int64(blk), cand, flag)
     return counts.sum()
 
 
 @nb.njit(**_JIT)
-def caps_inside_serial(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute) -> int:
+def caps_inside_serial(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, flag) -> int:
     nbk = (R + B - 1) // B
     cand = np.empty(gsph.shape[0], np.int64)
     total = 0
     for blk in range(nbk**3):
-        total += _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, blk, cand)
+        total += _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, blk, cand, flag)
     return total
+
+
+@nb.njit(inline="always", **_JIT)
+def _caps_flag_block(gsph, gstart, garea, R, B, blk, cand, flag) -> int:
+    """`_caps_block`'s bounds alone: flag (R³ bool) the cells of block `blk` where the groups'
+    bound Σ min(count/2, area/(4π d²)) does not exclude |w_C| ≥ ½. Returns the cells flagged."""
+    nbk = (R + B - 1) // B
+    bi = blk // (nbk * nbk)
+    bj = (blk // nbk) % nbk
+    bk = blk % nbk
+    h = 1.0 / R
+    X = (bi * B + 0.5 * B) * h - 0.5
+    Y = (bj * B + 0.5 * B) * h - 0.5
+    Z = (bk * B + 0.5 * B) * h - 0.5
+    rb = 0.5 * math.sqrt(3.0) * B * h
+    total = 0.0
+    bar0 = 0.0
+    nc = 0
+    for g in range(gsph.shape[0]):
+        b = _group_bound(gsph, gstart, garea, g, X, Y, Z, rb)
+        total += b
+        if b > 1e-4:
+            cand[nc] = g
+            nc += 1
+        else:
+            bar0 += b
+    if total < 0.49:
+        return 0
+    count = 0
+    for i in range(bi * B, min(R, bi * B + B)):
+        px = (i + 0.5) * h - 0.5
+        for j in range(bj * B, min(R, bj * B + B)):
+            py = (j + 0.5) * h - 0.5
+            for k in range(bk * B, min(R, bk * B + B)):
+                pz = (k + 0.5) * h - 0.5
+                ub = bar0
+                for q in range(nc):
+                    ub += _group_bound(gsph, gstart, garea, cand[q], px, py, pz, 0.0)
+                    if ub >= 0.49:
+                        break
+                if ub >= 0.49:
+                    flag[(i * R + j) * R + k] = True
+                    count += 1
+    return count
+
+
+@nb.njit(parallel=True, **_JIT)
+def caps_flag(gsph, gstart, garea, R, B, flag) -> int:
+    """Flag (R³ bool, False on entry) every cell where the caps' winding number w_C may reach
+    ½ by the groups' bound (the cells `caps_inside` evaluates). Returns their number."""
+    nbk = (R + B - 1) // B
+    counts = np.zeros(nbk**3, np.int64)
+    for blk in nb.prange(nbk**3):
+        cand = np.empty(gsph.shape[0], np.int64)
+        counts[blk] = _caps_flag_block(gsph, gstart, garea, R, B, np.int64(blk), cand, flag)
+    return counts.sum()
+
+
+@nb.njit(**_JIT)
+def caps_flag_serial(gsph, gstart, garea, R, B, flag) -> int:
+    nbk = (R + B - 1) // B
+    cand = np.empty(gsph.shape[0], np.int64)
+    total = 0
+    for blk in range(nbk**3):
+        total += _caps_flag_block(gsph, gstart, garea, R, B, blk, cand, flag)
+    return total
+
+
+@nb.njit(inline="always", **_JIT)
+def _caps_decide_cell(tri, cells, n, inside, R, absolute, c) -> None:
+    idx = cells[c]
+    h = 1.0 / R
+    px = (idx // (R * R) + 0.5) * h - 0.5
+    py = ((idx // R) % R + 0.5) * h - 0.5
+    pz = (idx % R + 0.5) * h - 0.5
+    s = 0.0
+    for t in range(tri.shape[0]):  # every cap triangle, in `_close` order: the exact w_C
+        s += _half_solid_angle(tri, t, px, py, pz)
+    inside[idx] = _decide(n[idx] - s / (2.0 * math.pi), absolute)
+
+
+@nb.njit(parallel=True, **_JIT)
+def caps_decide_cells(tri, cells, n, inside, R, absolute) -> None:
+    """The exact decision n − w_C > ½ (or |n − w_C| > ½) at the flat cell indices `cells`
+    (int64), w_C summed over every cap triangle tri (K, 9); `inside` (R³ bool) written there."""
+    for c in nb.prange(cells.shape[0]):
+        _caps_decide_cell(tri, cells, n, inside, R, absolute, c)
+
+
+@nb.njit(**_JIT)
+def caps_decide_cells_serial(tri, cells, n, inside, R, absolute) -> None:
+    for c in range(cells.shape[0]):
+        _caps_decide_cell(tri, cells, n, inside, R, absolute, c)
 
 
 @nb.njit(**_JIT)

@@ -7,7 +7,7 @@ it instead of compiling. Compiling all of them takes ~30–120 s of one core (mo
 loading them from the cache well under a second. Run this once after installing (or after
 changing a kernel) so that no encoder worker process ever compiles: it runs the fast SDF on small
 meshes that take every path — closed and open meshes, holes (the cap groups) and long loops (the
-cap tree), the serial kernels (forked workers, one thread) and the threaded ones — and prints
+cap tree, the fast winding number's flags and exact cells), the serial kernels (forked workers, one thread) and the threaded ones — and prints
 the time each took. A second run shows the cached cost.
 """
 
@@ -40,7 +40,7 @@ def warm(verbose: bool = True) -> float:
             t = time.perf_counter()
             S.sdf_grid(v, f, R, workers=workers)
             if name != "closed":
-                for method in ("groups", "tree"):
+                for method in ("groups", "tree", "fwn"):
                     saved = S._CAPS_METHOD
                     S._CAPS_METHOD = method
                     try:
