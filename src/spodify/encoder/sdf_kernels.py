@@ -431,6 +431,34 @@ def _group_sum(tri, gstart, g, px, py, pz) -> float:
 
 
 @nb.njit(inline="always", **_JIT)
+def _block_groups(gsph, gstart, garea, R, B, blk, cand):
+    """The cap groups of block `blk` (B³ cells): (bi, bj, bk) its index, total the bound
+    Σ_groups min(count/2, area/(4π d²)) over the whole block, bar0 the part of it from groups
+    below 1e-4 each, and the other groups' ids in cand[:nc]."""
+    nbk = (R + B - 1) // B
+    bi = blk // (nbk * nbk)
+    bj = (blk // nbk) % nbk
+    bk = blk % nbk
+    h = 1.0 / R
+    X = (bi * B + 0.5 * B) * h - 0.5
+    Y = (bj * B + 0.5 * B) * h - 0.5
+    Z = (bk * B + 0.5 * B) * h - 0.5
+    rb = 0.5 * math.sqrt(3.0) * B * h
+    total = 0.0
+    bar0 = 0.0
+    nc = 0
+    for g in range(gsph.shape[0]):
+        b = _group_bound(gsph, gstart, garea, g, X, Y, Z, rb)
+        total += b
+        if b > 1e-4:
+            cand[nc] = g
+            nc += 1
+        else:
+            bar0 += b
+    return bi, bj, bk, total, bar0, nc
+
+
+@nb.njit(inline="always", **_JIT)
 def _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, blk, cand, flag) -> int:
     """One block of B³ cells: the inside decision n − w_C > ½ (or |n − w_C| > ½) where
     the caps' winding number w_C can reach ½ (else n alone decides). Per cell, a cap
@@ -441,29 +469,10 @@ def _caps_block(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute, blk, 
     change is summed over every cap triangle. Returns the cells evaluated (cells whose
     own bound excludes |w_C| ≥ ½ are skipped; with `flag` (R³ bool, `caps_flag`'s: the same
     bound, already computed) those not flagged, an empty `flag` computes the bound here)."""
-    nbk = (R + B - 1) // B
-    bi = blk // (nbk * nbk)
-    bj = (blk // nbk) % nbk
-    bk = blk % nbk
-    h = 1.0 / R
-    X = (bi * B + 0.5 * B) * h - 0.5
-    Y = (bj * B + 0.5 * B) * h - 0.5
-    Z = (bk * B + 0.5 * B) * h - 0.5
-    rb = 0.5 * math.sqrt(3.0) * B * h
-    G = gsph.shape[0]
-    total = 0.0
-    bar0 = 0.0
-    nc = 0
-    for g in range(G):
-        b = _group_bound(gsph, gstart, garea, g, X, Y, Z, rb)
-        total += b
-        if b > 1e-4:
-            cand[nc] = g
-            nc += 1
-        else:
-            bar0 += b
+    bi, bj, bk, total, bar0, nc = _block_groups(gsph, gstart, garea, R, B, blk, cand)
     if total < 0.49:
         return 0  # |w_C| < ½ in the whole block: n alone decides
+    h = 1.0 / R
     tol = 1e-9
     inv4pi = 1.0 / (4.0 * math.pi)
     inv2pi = 1.0 / (2.0 * math.pi)
@@ -538,43 +547,23 @@ def caps_inside_serial(tri, gsph, gstart, garea, gvec, n, inside, R, B, absolute
 def _caps_flag_block(gsph, gstart, garea, R, B, blk, cand, flag) -> int:
     """`_caps_block`'s bounds alone: flag (R³ bool) the cells of block `blk` where the groups'
     bound Σ min(count/2, area/(4π d²)) does not exclude |w_C| ≥ ½. Returns the cells flagged."""
-    nbk = (R + B - 1) // B
-    bi = blk // (nbk * nbk)
-    bj = (blk // nbk) % nbk
-    bk = blk % nbk
-    h = 1.0 / R
-    X = (bi * B + 0.5 * B) * h - 0.5
-    Y = (bj * B + 0.5 * B) * h - 0.5
-    Z = (bk * B + 0.5 * B) * h - 0.5
-    rb = 0.5 * math.sqrt(3.0) * B * h
-    total = 0.0
-    bar0 = 0.0
-    nc = 0
-    for g in range(gsph.shape[0]):
-        b = _group_bound(gsph, gstart, garea, g, X, Y, Z, rb)
-        total += b
-        if b > 1e-4:
-            cand[nc] = g
-            nc += 1
-        else:
-            bar0 += b
+    bi, bj, bk, total, bar0, nc = _block_groups(gsph, gstart, garea, R, B, blk, cand)
     if total < 0.49:
         return 0
+    h = 1.0 / R
     count = 0
-    for i in range(bi * B, min(R, bi * B + B)):
-        px = (i + 0.5) * h - 0.5
-        for j in range(bj * B, min(R, bj * B + B)):
-            py = (j + 0.5) * h - 0.5
-            for k in range(bk * B, min(R, bk * B + B)):
-                pz = (k + 0.5) * h - 0.5
-                ub = bar0
-                for q in range(nc):
-                    ub += _group_bound(gsph, gstart, garea, cand[q], px, py, pz, 0.0)
-                    if ub >= 0.49:
-                        break
-                if ub >= 0.49:
-                    flag[(i * R + j) * R + k] = True
-                    count += 1
+    for c in range(B * B * B):  # the block's cells in C order, those past the grid's edge skipped
+        i, j, k = bi * B + c // (B * B), bj * B + (c // B) % B, bk * B + c % B
+        if i >= R or j >= R or k >= R:
+            continue
+        ub = bar0
+        for q in range(nc):
+            ub += _group_bound(gsph, gstart, garea, cand[q], (i + 0.5) * h - 0.5, (j + 0.5) * h - 0.5, (k + 0.5) * h - 0.5, 0.0)
+            if ub >= 0.49:
+                break
+        if ub >= 0.49:
+            flag[(i * R + j) * R + k] = True
+            count += 1
     return count
 
 
