@@ -29,6 +29,12 @@ test (`inside_grid`) with each caps evaluator (--cap-methods: groups, tree, fwn;
 picked) — checking they agree cell by cell — and the unsigned distance. pysdf, where importable, in
 the same run.
 
+--fwn-error: for --holes at --resolutions, pcu's fast winding number against the exact winding number
+(the crossing count minus every cap summed, at every cell): the error the "fwn" caps evaluator's margin
+(`sdf._FWN_MARGIN`) must exceed, and how many cells fall within it.
+
+    python benchmarks/encode_open.py --fwn-error --resolutions 64
+
 --table: one markdown table, rows (mesh, R): faces, boundary loops (as the inside test sees them, after
 its merge and orientation repair), and CPU s of our signed field (unsigned distance + inside test + the
 sign: `unsigned_and_inside` and the compiled sign pass `encode_mesh` uses), the sign + limiter pass,
@@ -606,6 +612,54 @@ def _print_table(args, meshes, results, proj, disk, d_max) -> None:
                 )
 
 
+def fwn_error(args) -> None:
+    """--fwn-error: pcu's fast winding number against the exact one (n − w_C, w_C summed over every
+    cap at every cell) on the whole R³ grid of each mesh with holes: the error behind `_FWN_MARGIN`."""
+    import math
+
+    import numba as nb
+    import point_cloud_utils as pcu
+    import trimesh
+
+    from spodify.encoder import sdf as S
+    from spodify.encoder.normalize import normalization_transform
+    from spodify.encoder.sdf_kernels import _half_solid_angle
+
+    @nb.njit(parallel=True)
+    def caps_winding(tri, R):  # w_C at every cell centre, every cap triangle summed
+        out = np.empty(R**3)
+        for idx in nb.prange(R**3):
+            px, py, pz = (idx // (R * R) + 0.5) / R - 0.5, ((idx // R) % R + 0.5) / R - 0.5, (idx % R + 0.5) / R - 0.5
+            s = 0.0
+            for t in range(tri.shape[0]):
+                s += _half_solid_angle(tri, t, px, py, pz)
+            out[idx] = s / (2.0 * math.pi)
+        return out
+
+    meshes = _cgal_meshes()
+    print(
+        f"\n| mesh | R | max \\|error\\| | 99.9th percentile | median | max where \\|w − ½\\| < 0.2 | cells within {S._FWN_MARGIN} of ½ | decisions pcu ≠ exact |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for name in args.holes:
+        m = trimesh.load(meshes / name, process=False, force="mesh")
+        v = normalization_transform(m.vertices, 0.05).apply(np.asarray(m.vertices, float))
+        V, ff = S._merge(v, np.asarray(m.faces, np.int64))
+        ff, _ = S.repair_orientation(V, ff)
+        Vc, T, ncap = S._close(V, ff)
+        for R in args.resolutions:
+            n = S._crossing_count(Vc, T, R).reshape(-1)
+            w = n - caps_winding(np.ascontiguousarray(Vc[T[len(T) - ncap :]].reshape(-1, 9)), R)
+            fast = np.asarray(pcu.triangle_soup_fast_winding_number(V, ff, S.grid_points(R)))
+            err, near = np.abs(fast - w), np.abs(w - 0.5)
+            differ = int(((fast > 0.5) != (w > 0.5)).sum())
+            print(
+                f"| {name} | {R} | {err.max():.1e} | {np.quantile(err, 0.999):.1e} | {np.median(err):.1e} | "
+                f"{err[near < 0.2].max() if (near < 0.2).any() else float('nan'):.1e} | {int((near < S._FWN_MARGIN).sum())} | {differ} |",
+                flush=True,
+            )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--stages", action="store_true")
@@ -626,6 +680,11 @@ def main() -> None:
         default=["groups", "tree", "fwn"],
         choices=["groups", "tree", "fwn"],
         help="--open: the cap evaluators timed beside auto (the groups and the tree take minutes on b9 at 128³)",
+    )
+    ap.add_argument(
+        "--fwn-error",
+        action="store_true",
+        help="pcu's fast winding number against the exact one (--holes, --resolutions)",
     )
     ap.add_argument(
         "--table", action="store_true", help="the issue's encode table: stages, encode_mesh, pysdf; disk per shape"
@@ -673,6 +732,8 @@ def main() -> None:
         open_meshes(args)
     if args.table:
         encode_table(args)
+    if args.fwn_error:
+        fwn_error(args)
     print(f"# load average at the end {os.getloadavg()[0]:.1f}")
 
 
