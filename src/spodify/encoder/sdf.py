@@ -323,6 +323,18 @@ def _far_field_from_coarse(fr: "_Frames", R: int, band: float, W: int, exact_at:
     return D
 
 
+def _threaded(workers: int, large_enough: bool) -> bool:
+    """Whether a kernel runs its threaded (numba prange) version: more than one worker and a grid
+    `large_enough` to repay the thread hand-offs. If so, numba's threads are set to the workers
+    (at most NUMBA_NUM_THREADS)."""
+    if workers <= 1 or not large_enough:
+        return False
+    import numba
+
+    numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
+    return True
+
+
 def _band_level(
     fr: "_Frames", tab: np.ndarray, R: int, band: float, W: int, want_t: bool = True, dtype=np.float32
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -332,11 +344,7 @@ def _band_level(
     from spodify.encoder import sdf_kernels as K
 
     r = max(float(band), 0.5) * (1.0 / R) * (1.0 + 1e-6)  # as written before: the same bits
-    parallel = W > 1 and R >= 128  # thread hand-offs cost more than they save on small grids
-    if parallel:
-        import numba
-
-        numba.set_num_threads(min(W, numba.config.NUMBA_NUM_THREADS))
+    parallel = _threaded(W, R >= 128)  # thread hand-offs cost more than they save on small grids
     lo = np.clip(np.ceil((fr.s.min(1) - r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
     hi = np.clip(np.floor((fr.s.max(1) + r + 0.5) * R - 0.5), 0, R - 1).astype(np.int64)
     D2 = np.full(R**3, np.inf, dtype)
@@ -631,11 +639,7 @@ def _inside_with_caps(
     tri, gstart, gsph, garea, gvec = _cap_groups(caps, loop)
     flat_n = np.ascontiguousarray(n.reshape(-1), dtype=np.int32)  # one compiled signature for every mesh size
     flat_in = inside.reshape(-1)
-    parallel = workers > 1 and R >= 64
-    if parallel:
-        import numba
-
-        numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
+    parallel = _threaded(workers, R >= 64)
     flag = np.zeros(0, bool) if flag is None else flag
     (K.caps_inside if parallel else K.caps_inside_serial)(tri, gsph, gstart, garea, gvec, flat_n, flat_in, R, min(block, R), absolute, flag)
     return inside
@@ -658,11 +662,7 @@ def _inside_with_fwn(
 
     inside = (np.abs(n) >= 1) if absolute else (n >= 1)
     tri, gstart, gsph, garea, _ = _cap_groups(caps, loop)
-    parallel = workers > 1 and R >= 64
-    if parallel:
-        import numba
-
-        numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
+    parallel = _threaded(workers, R >= 64)
     flag = np.zeros(R**3, bool)
     (K.caps_flag if parallel else K.caps_flag_serial)(gsph, gstart, garea, R, min(8, R), flag)
     cells = np.flatnonzero(flag)
@@ -732,11 +732,7 @@ def _inside_with_cap_tree(n: np.ndarray, caps: np.ndarray, inside: np.ndarray, R
     tri, st, rng, kid, sph, area, vec = _cap_tree(caps)
     flat_n = np.ascontiguousarray(n.reshape(-1), dtype=np.int32)  # one compiled signature for every mesh size
     flat_in = inside.reshape(-1)
-    parallel = workers > 1 and R >= 64
-    if parallel:
-        import numba
-
-        numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
+    parallel = _threaded(workers, R >= 64)
     c = (K.caps_inside_tree if parallel else K.caps_inside_tree_serial)(tri, st, rng, kid, sph, area, vec, flat_n, flat_in, R, _CAP_THETA, _CAP_TINY, _CAP_LOOSE, absolute)
     _CAP_STATS.update(caps=len(tri), nodes=len(sph), cells=int(c) & 0xFFFFFFFF, exact_cells=int(c) >> 32)
     return inside
