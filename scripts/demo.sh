@@ -27,7 +27,7 @@ echo "== 2/4 train: EDM on d=512 spectral features of every training chair, $STE
 # single-component samples 32 → 40.5 %) and batch 256 at lr 2e-3, decayed linearly to 0 over the last
 # third (single 38.6 → 42.6 % of 500 samples against 9000 steps at batch 64, in less time); the guide
 # trains the whole run, as measured (guide.train_steps, the default's 5000, was chosen on 40 000 steps);
-# the EMA is session 7's γ = 2, as measured (the 128³ default's 0.5 was chosen on 40 000 steps).
+# the EMA is session 7's γ = 2, as measured (the 128³ default's 0 was chosen on 40 000 steps).
 $PY train.py $COMMON trainer.max_steps=$STEPS batch_size=$BATCH optim.lr=${DEMO_LR:-2e-3} scheduler.decay_steps=$((STEPS / 3)) \
   guide.weight=${DEMO_GUIDANCE:-4} guide.train_steps=null ema.gamma=2.0 monitor.preview_every_n_steps=$((STEPS / 2)) hydra.run.dir=$OUT/train
 

@@ -90,12 +90,12 @@ def test_multi_category_is_the_measured_recipe():
     assert cfg.data.source == "multi" and list(cfg.data.families) == ["chairs", "airplanes", "tables"]
     assert cfg.conditioning.enabled is None and cfg.conditioning.guidance == "auto"  # auto: conditional for data=multi
     assert (cfg.guide.weight, cfg.batch_size, cfg.trainer.max_steps, cfg.scheduler.decay_steps) == (2.0, 256, 6000, 2000)
-    assert cfg.ema.gamma == 2.0  # measured with it; the single-category default's 0.5 is not
+    assert cfg.ema.gamma == 2.0  # measured with it; the single-category default's 0 is not
 
 
 def test_default_is_the_measured_128_recipe():
     """docs/results.md's default: R = 128, k = 8, n = 4000 of the 8000 training chairs, d = 512, the
-    guide trained for the first 5000 steps, the power EMA at γ = 0.5; experiment=chairs64 is the
+    guide trained for the first 5000 steps, the power EMA at γ = 0 (the plain mean of the iterates); experiment=chairs64 is the
     previous default (R = 64, k = 1, n = 1000, the guide trained the whole run, γ = 2), the recipe
     otherwise the same."""
     cfg = _compose()
@@ -105,7 +105,7 @@ def test_default_is_the_measured_128_recipe():
     old = _compose("experiment=chairs64")
     assert (old.encoder.resolution, old.encoder.tanh_scale, old.data.select_n_max, old.d) == (64, 1.0, 1000, 512)
     assert (cfg.guide.train_steps, old.guide.train_steps) == (5000, None)
-    assert (cfg.ema.gamma, old.ema.gamma) == (0.5, 2.0)
+    assert (cfg.ema.gamma, old.ema.gamma) == (0.0, 2.0)
     old.guide.train_steps = cfg.guide.train_steps
     old.ema.gamma = cfg.ema.gamma
     assert {k: v for k, v in old.items() if k not in ("encoder", "data", "hydra")} == {

@@ -13,4 +13,4 @@ d: 512
 guide:
   train_steps: null  # the guide trained the whole run in every 64³ measurement
 ema:
-  gamma: 2.0  # session 7's choice at 64³ (the 128³ default is 0.5 since session 18)
+  gamma: 2.0  # session 7's choice at 64³ (the 128³ default is 0 since session 20)

@@ -23,4 +23,4 @@ guide:
   weight: 2.0
   train_steps: null  # the guide trains the whole run, as measured
 ema:
-  gamma: 2.0  # as measured (the single-category 128³ default's 0.5 was chosen on 40 000 steps)
+  gamma: 2.0  # as measured (the single-category 128³ default's 0 was chosen on 40 000 steps)

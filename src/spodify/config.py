@@ -261,15 +261,16 @@ class EMAConfig:
     gamma: the power-function profile of EDM2 (Karras et al. 2024, "Analyzing and improving the
       training dynamics of diffusion models"): after T steps the EMA is the average of the
       iterates θ_τ weighted ∝ τ^γ — a window that grows with the run (relative width
-      σ_rel = √((γ+1)/((γ+2)²(γ+3))), 0.26 at γ = 0.5, 0.19 at γ = 2), so it means the same at any
-      max_steps (γ = 0.5: the 128³ default's measured choice since session 18, docs/generator.md "A longer
-      EMA: γ = 0.5"; the 64³ experiment and `make demo` keep session 7's γ = 2); null: the exponential profile below;
+      σ_rel = √((γ+1)/((γ+2)²(γ+3))), 0.29 at γ = 0, 0.26 at γ = 0.5, 0.19 at γ = 2), so it means the
+      same at any max_steps (γ = 0, every iterate weighted alike, β = (t − 1)/t: the 128³ default's measured
+      choice since session 20, docs/generator.md "γ = 0: the plain average of every iterate"; 0.5 from
+      session 18 to 19; the 64³ experiment and `make demo` keep session 7's γ = 2); null: the exponential profile below;
     decay: β of the exponential profile (gamma null), θ_ema ← β θ_ema + (1 − β) θ;
     warmup: (exponential) decay_t = min(decay, (1 + t)/(10 + t)), so short runs still average sensibly;
     update_every: update every k steps (exponential: with decay^k; power: the exact β over k steps).
     """
 
-    gamma: Optional[float] = 0.5
+    gamma: Optional[float] = 0.0
     decay: float = 0.999
     enabled: bool = True
     warmup: bool = True

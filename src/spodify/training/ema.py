@@ -29,7 +29,7 @@ def ema_beta(
     gamma: Optional[float] = _DEFAULT.gamma,
 ) -> float:
     """β of the EMA update θ_ema ← β θ_ema + (1 − β) θ_t after optimiser step t (1-based), k steps
-    after the previous update. The defaults are EMAConfig's (γ = 0.5).
+    after the previous update. The defaults are EMAConfig's (γ = 0: the plain mean of the iterates).
 
     gamma set: the power-function profile (EDM2, Karras et al. 2024): β = ((t − k)/t)^(γ+1) (0 at
     t ≤ k: the first update copies θ), which telescopes to θ_ema(T) = Σ_τ (τ^(γ+1) − (τ−k)^(γ+1))
